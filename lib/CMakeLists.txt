@@ -1,0 +1,24 @@
+# SPDX-License-Identifier: MIT
+# The portable core: C API in include/rigcal/, C and C++ (Eigen, NLopt) inside.
+add_library(rigcal
+  src/status.c
+  src/image.c
+  src/camera.c
+  src/pose.c
+  src/target.c
+  src/detect.c
+)
+add_library(rigcal::rigcal ALIAS rigcal)
+rigcal_target_defaults(rigcal)
+target_include_directories(rigcal PUBLIC
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>
+  PRIVATE src)
+target_link_libraries(rigcal PRIVATE $<BUILD_INTERFACE:Eigen3::Eigen> NLopt::nlopt m)
+set_target_properties(rigcal PROPERTIES VERSION ${PROJECT_VERSION} SOVERSION ${PROJECT_VERSION_MAJOR}
+                                        OUTPUT_NAME rigcal)
+install(TARGETS rigcal EXPORT rigcalTargets
+  ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
+  LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
+  RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR}
+  INCLUDES DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
