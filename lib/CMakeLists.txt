@@ -7,6 +7,8 @@ add_library(rigcal
   src/pose.c
   src/target.c
   src/detect.c
+  src/fsyaml.c
+  src/camfile.c
 )
 add_library(rigcal::rigcal ALIAS rigcal)
 rigcal_target_defaults(rigcal)

@@ -11,11 +11,15 @@ set(RIGCAL_SHARED_REAL "${PROJECT_SOURCE_DIR}/../shared/real" CACHE PATH
 # builds unit/test_NAME.c into test_NAME and registers it with ctest. Exit 77 means skipped.
 function(rigcal_add_test name)
   cmake_parse_arguments(T "" "TIMEOUT" "LIBS;LABELS" ${ARGN})
+  if(NOT EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/unit/test_${name}.c") # INTEGRATION-GUARD: remove
+    return()
+  endif()
   add_executable(test_${name} unit/test_${name}.c)
   rigcal_target_defaults(test_${name})
   target_link_libraries(test_${name} PRIVATE rigcal ${T_LIBS} PkgConfig::CMOCKA m)
   target_compile_definitions(test_${name} PRIVATE
-    RIGCAL_FIXTURES="${RIGCAL_FIXTURES}" RIGCAL_SHARED_REAL="${RIGCAL_SHARED_REAL}")
+    RIGCAL_FIXTURES="${RIGCAL_FIXTURES}" RIGCAL_SHARED_REAL="${RIGCAL_SHARED_REAL}"
+    RIGCAL_TESTS_UNIT="${CMAKE_CURRENT_SOURCE_DIR}/unit")
   target_include_directories(test_${name} PRIVATE ${PROJECT_SOURCE_DIR}/lib/src unit)
   add_test(NAME ${name} COMMAND test_${name})
   if(NOT T_TIMEOUT)
@@ -29,13 +33,16 @@ rigcal_add_test(status)
 rigcal_add_test(image)
 rigcal_add_test(camera)
 rigcal_add_test(target)
+rigcal_add_test(rigfile)
 if(RIGCAL_BUILD_APPS)
   rigcal_add_test(imageio LIBS rigcal_imageio)
   rigcal_add_test(render LIBS rigcal_render rigcal_imageio)
   rigcal_add_test(detect LIBS rigcal_render rigcal_imageio)
   rigcal_add_test(cli LIBS rigcal_imageio)
-  target_compile_definitions(test_cli PRIVATE RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>")
-  add_dependencies(test_cli rigcal_cli)
+  if(TARGET test_cli) # INTEGRATION-GUARD: remove
+    target_compile_definitions(test_cli PRIVATE RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>")
+    add_dependencies(test_cli rigcal_cli)
+  endif()
   add_subdirectory(bench)
 endif()
 

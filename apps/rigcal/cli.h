@@ -10,11 +10,11 @@
 
 /* Exit codes of every command (documented in `rigcal --help`). */
 enum {
-    CLI_EXIT_OK = 0,       /* done; for detect: every image found */
-    CLI_EXIT_PARTIAL = 1,  /* ran, but not everything was found/solved (detect: some image not) */
-    CLI_EXIT_USAGE = 2,    /* bad command line */
-    CLI_EXIT_INPUT = 3,    /* an input could not be read or is malformed */
-    CLI_EXIT_FAILURE = 4,  /* the work itself failed (degenerate data, no convergence, I/O) */
+    CLI_EXIT_OK = 0,      /* done; for detect: every image found */
+    CLI_EXIT_PARTIAL = 1, /* ran, but not everything was found/solved (detect: some image not) */
+    CLI_EXIT_USAGE = 2,   /* bad command line */
+    CLI_EXIT_INPUT = 3,   /* an input could not be read or is malformed */
+    CLI_EXIT_FAILURE = 4, /* the work itself failed (degenerate data, no convergence, I/O) */
 };
 
 typedef struct {

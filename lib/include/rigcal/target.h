@@ -47,6 +47,12 @@ typedef struct {
     double radius;        /* radius of the regular circles, mm */
     double plate[4];      /* the plate's extent: xmin, ymin, xmax, ymax (mm) */
     int32_t light_on_dark; /* nonzero: light circles on a dark plate */
+    /* The side of the plate that carries the print, as the sign of target-frame z: a camera
+     * sees the print (not its mirror image) when its centre has z * front_z > 0 in target
+     * coordinates. -1 for grids and target files (OpenCV's convention: x right, y down on the
+     * print, z into the plate); +1 for cumcm2008, whose figure has y up. Identification rejects
+     * mirror-image views; the target file may set it with `face +z` or `face -z`. */
+    int32_t front_z;
 } rigcal_target_info_t;
 
 /* Where a target text failed: 1-based line (0 when not tied to a line) and a message. */
@@ -81,6 +87,7 @@ RIGCAL_API rigcal_status_t rigcal_target_create_grid(rigcal_target_t **out,
  *   ring ID X Y RADIUS INNER_RADIUS
  *   plate XMIN YMIN XMAX YMAX          (optional)
  *   name NAME                          (optional)
+ *   face +z | face -z                  (optional, default -z: see rigcal_target_info_t)
  * INVAL/FORMAT with `error` naming the line for anything malformed or invalid. */
 RIGCAL_API rigcal_status_t rigcal_target_parse(rigcal_target_t **out, rigcal_target_error_t *error,
                                                const char *text, size_t length);

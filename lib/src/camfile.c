@@ -1,0 +1,258 @@
+/* SPDX-License-Identifier: MIT */
+/* Camera calibration files in OpenCV's FileStorage YAML, with rigcal's extras. */
+#include "rigcal/rigfile.h"
+
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+#include <stdlib.h>
+#include <time.h>
+
+#include "fsyaml.h"
+
+#define CAMERA_FILE_MAX_BYTES (1u << 20)
+
+void rigcal_camera_info_init(rigcal_camera_info_t *info)
+{
+    if (!info)
+        return;
+    memset(info, 0, sizeof *info);
+    info->avg_reprojection_error = NAN;
+    for (int i = 0; i < RIGCAL_CAMERA_MAX_PARAMS; i++)
+        info->sigma[i] = NAN;
+}
+
+static rigcal_status_t refuse(rigcal_file_error_t *error, rigcal_status_t st, const char *fmt,
+                              const char *detail)
+{
+    if (error)
+        snprintf(error->message, sizeof error->message, fmt, detail);
+    return st;
+}
+
+static void copy_string(char *dst, size_t size, const fs_node_t *node)
+{
+    if (node && node->kind == FS_SCALAR)
+        snprintf(dst, size, "%s", node->value);
+}
+
+static rigcal_status_t parse_tree(rigcal_camera_t *camera, rigcal_camera_info_t *info,
+                                  rigcal_file_error_t *error, const fs_node_t *root)
+{
+    char msg[256] = "";
+    rigcal_camera_t cam;
+    memset(&cam, 0, sizeof cam);
+    double K[9];
+    int rows = 0, cols = 0;
+    rigcal_status_t st = fs_get_matrix(K, 9, &rows, &cols, msg, sizeof msg, root, "camera_matrix");
+    if (st != RIGCAL_STATUS_OK || rows != 3 || cols != 3) {
+        if (st == RIGCAL_STATUS_OK)
+            snprintf(msg, sizeof msg, "camera_matrix is %dx%d, not 3x3", rows, cols);
+        return refuse(error, RIGCAL_STATUS_FORMAT, "%s", msg);
+    }
+    if (fabs(K[3]) > 1e-9 || fabs(K[6]) > 1e-9 || fabs(K[7]) > 1e-9 || fabs(K[8] - 1) > 1e-9)
+        return refuse(error, RIGCAL_STATUS_FORMAT, "%s",
+                      "camera_matrix is not [fx s cx; 0 fy cy; 0 0 1]");
+
+    double d[14] = {0};
+    int nd = 0;
+    st = fs_get_matrix(d, 14, &rows, &cols, msg, sizeof msg, root, "distortion_coefficients");
+    if (st == RIGCAL_STATUS_OK)
+        nd = rows * cols;
+    else if (st != RIGCAL_STATUS_NOTFOUND)
+        return refuse(error, st == RIGCAL_STATUS_RANGE ? RIGCAL_STATUS_UNSUPPORTED : st, "%s", msg);
+    if (st == RIGCAL_STATUS_OK && rows != 1 && cols != 1)
+        return refuse(error, RIGCAL_STATUS_FORMAT, "%s",
+                      "distortion_coefficients must be a row or a column");
+
+    rigcal_model_t model;
+    const fs_node_t *mn = fs_get(root, "rigcal_model");
+    if (mn) {
+        if (mn->kind != FS_SCALAR || rigcal_model_from_name(&model, mn->value) != RIGCAL_STATUS_OK)
+            return refuse(error, RIGCAL_STATUS_UNSUPPORTED, "unknown rigcal_model '%s'",
+                          mn->kind == FS_SCALAR ? mn->value : "?");
+    } else if (nd == 0) {
+        model = RIGCAL_MODEL_PINHOLE;
+    } else if (nd == 4 || nd == 5) {
+        model = RIGCAL_MODEL_BROWN5;
+    } else if (nd == 8 || nd == 12 || nd == 14) {
+        model = RIGCAL_MODEL_RATIONAL8;
+    } else {
+        snprintf(msg, sizeof msg, "%d", nd);
+        return refuse(error, RIGCAL_STATUS_UNSUPPORTED,
+                      "%s distortion coefficients: rigcal reads 0, 4, 5 or 8", msg);
+    }
+    /* Coefficients past the model's count must be zero: dropping a non-zero term would silently
+     * change the lens. */
+    int keep = rigcal_model_dist_count(model);
+    for (int i = keep; i < nd; i++)
+        if (d[i] != 0)
+            return refuse(error, RIGCAL_STATUS_UNSUPPORTED, "%s",
+                          "distortion terms beyond the model's (thin prism, tilt, or more than "
+                          "rigcal_model has) are not zero");
+
+    int w = 0, h = 0;
+    if (fs_get(root, "image_width") || fs_get(root, "image_height")) {
+        if (fs_get_int(&w, msg, sizeof msg, root, "image_width") != RIGCAL_STATUS_OK ||
+            fs_get_int(&h, msg, sizeof msg, root, "image_height") != RIGCAL_STATUS_OK)
+            return refuse(error, RIGCAL_STATUS_FORMAT, "%s", msg);
+        if (w <= 0 || h <= 0)
+            return refuse(error, RIGCAL_STATUS_FORMAT, "%s", "image size must be positive");
+    }
+    if (rigcal_camera_init(&cam, model, w, h, K[0], K[4], K[2], K[5]) != RIGCAL_STATUS_OK)
+        return refuse(error, RIGCAL_STATUS_FORMAT, "%s",
+                      "camera_matrix has a non-positive focal length");
+    cam.skew = K[1];
+    for (int i = 0; i < keep && i < nd; i++)
+        cam.dist[i] = d[i];
+    if (rigcal_camera_check(&cam) != RIGCAL_STATUS_OK)
+        return refuse(error, RIGCAL_STATUS_FORMAT, "%s", "the camera's values are not valid");
+
+    if (info) {
+        rigcal_camera_info_t in;
+        rigcal_camera_info_init(&in);
+        if (fs_get(root, "avg_reprojection_error") &&
+            fs_get_double(&in.avg_reprojection_error, msg, sizeof msg, root,
+                          "avg_reprojection_error") != RIGCAL_STATUS_OK)
+            return refuse(error, RIGCAL_STATUS_FORMAT, "%s", msg);
+        if (fs_get(root, "rigcal_sigma")) {
+            double s[RIGCAL_CAMERA_MAX_PARAMS];
+            st = fs_get_matrix(s, RIGCAL_CAMERA_MAX_PARAMS, &rows, &cols, msg, sizeof msg, root,
+                               "rigcal_sigma");
+            if (st != RIGCAL_STATUS_OK || rows * cols != rigcal_model_param_count(model))
+                return refuse(error, RIGCAL_STATUS_FORMAT, "%s",
+                              st != RIGCAL_STATUS_OK ? msg
+                                                     : "rigcal_sigma does not match the model");
+            memcpy(in.sigma, s, sizeof(double) * (size_t)(rows * cols));
+        }
+        if (fs_get(root, "rigcal_views")) {
+            int v = 0;
+            if (fs_get_int(&v, msg, sizeof msg, root, "rigcal_views") != RIGCAL_STATUS_OK || v < 0)
+                return refuse(error, RIGCAL_STATUS_FORMAT, "%s", msg);
+            in.n_views = v;
+        }
+        copy_string(in.source, sizeof in.source, fs_get(root, "rigcal_source"));
+        copy_string(in.created, sizeof in.created, fs_get(root, "rigcal_created"));
+        *info = in;
+    }
+    *camera = cam;
+    return RIGCAL_STATUS_OK;
+}
+
+rigcal_status_t rigcal_camera_file_parse(rigcal_camera_t *camera, rigcal_camera_info_t *info,
+                                         rigcal_file_error_t *error, const char *text,
+                                         size_t length)
+{
+    if (error)
+        error->message[0] = '\0';
+    if (!camera || (!text && length))
+        return RIGCAL_STATUS_INVAL;
+    fs_node_t *root = NULL;
+    char msg[256] = "";
+    rigcal_status_t st = fs_parse(&root, msg, sizeof msg, text ? text : "", length);
+    if (st != RIGCAL_STATUS_OK)
+        return refuse(error, st, "%s", msg);
+    const fs_node_t *ver = fs_get(root, "rigcal_format_version");
+    int version = 0;
+    if (ver &&
+        fs_get_int(&version, msg, sizeof msg, root, "rigcal_format_version") != RIGCAL_STATUS_OK) {
+        fs_node_free(root);
+        return refuse(error, RIGCAL_STATUS_FORMAT, "%s", msg);
+    }
+    if (ver && (version < 1 || version > RIGCAL_CAMERA_FILE_VERSION)) {
+        fs_node_free(root);
+        return refuse(error, RIGCAL_STATUS_UNSUPPORTED, "%s",
+                      "rigcal_format_version is not one this rigcal reads");
+    }
+    /* rigcal's own files are sealed: a truncated one must not read as a smaller valid file. */
+    if (ver && fs_verify_seal(msg, sizeof msg, text, length) != RIGCAL_STATUS_OK) {
+        fs_node_free(root);
+        return refuse(error, RIGCAL_STATUS_FORMAT, "%s", msg);
+    }
+    st = parse_tree(camera, info, error, root);
+    fs_node_free(root);
+    return st;
+}
+
+rigcal_status_t rigcal_camera_file_load(rigcal_camera_t *camera, rigcal_camera_info_t *info,
+                                        rigcal_file_error_t *error, const char *path)
+{
+    if (error)
+        error->message[0] = '\0';
+    if (!camera || !path)
+        return RIGCAL_STATUS_INVAL;
+    char *text = NULL;
+    size_t length = 0;
+    char msg[256] = "";
+    rigcal_status_t st = fs_read_file(&text, &length, msg, sizeof msg, path, CAMERA_FILE_MAX_BYTES);
+    if (st != RIGCAL_STATUS_OK)
+        return refuse(error, st, "%s", msg);
+    st = rigcal_camera_file_parse(camera, info, error, text, length);
+    if (st != RIGCAL_STATUS_OK && error) {
+        char why[sizeof error->message];
+        memcpy(why, error->message, sizeof why);
+        int k = snprintf(error->message, sizeof error->message, "%s: ", path);
+        if (k >= 0 && (size_t)k < sizeof error->message)
+            strncat(error->message, why, sizeof error->message - (size_t)k - 1);
+    }
+    free(text);
+    return st;
+}
+
+rigcal_status_t rigcal_camera_file_save(rigcal_file_error_t *error, const char *path,
+                                        const rigcal_camera_t *camera,
+                                        const rigcal_camera_info_t *info)
+{
+    if (error)
+        error->message[0] = '\0';
+    if (!path || !camera || rigcal_camera_check(camera) != RIGCAL_STATUS_OK)
+        return RIGCAL_STATUS_INVAL;
+    rigcal_camera_info_t none;
+    rigcal_camera_info_init(&none);
+    if (!info)
+        info = &none;
+    fs_writer_t w;
+    fs_writer_init(&w);
+    fs_write_int(&w, "rigcal_format_version", RIGCAL_CAMERA_FILE_VERSION);
+    fs_write_string(&w, "rigcal_model", rigcal_model_name(camera->model));
+    if (camera->width > 0 && camera->height > 0) {
+        fs_write_int(&w, "image_width", camera->width);
+        fs_write_int(&w, "image_height", camera->height);
+    }
+    const double K[9] = {camera->fx, camera->skew, camera->cx, 0, camera->fy, camera->cy, 0, 0, 1};
+    fs_write_matrix(&w, "camera_matrix", 3, 3, K);
+    /* OpenCV readers expect at least the 5 Brown-Conrady terms, also for a pinhole camera. */
+    int nd = rigcal_model_dist_count(camera->model);
+    fs_write_matrix(&w, "distortion_coefficients", 1, nd < 5 ? 5 : nd, camera->dist);
+    if (isfinite(info->avg_reprojection_error))
+        fs_write_double(&w, "avg_reprojection_error", info->avg_reprojection_error);
+    int np = rigcal_model_param_count(camera->model);
+    int have_sigma = 1;
+    for (int i = 0; i < np; i++)
+        have_sigma &= isfinite(info->sigma[i]) != 0;
+    if (have_sigma)
+        fs_write_matrix(&w, "rigcal_sigma", 1, np, info->sigma);
+    if (info->n_views > 0)
+        fs_write_int(&w, "rigcal_views", info->n_views);
+    if (info->source[0])
+        fs_write_string(&w, "rigcal_source", info->source);
+    char created[32];
+    if (info->created[0]) {
+        snprintf(created, sizeof created, "%s", info->created);
+    } else {
+        time_t now = time(NULL);
+        struct tm tm;
+        gmtime_r(&now, &tm);
+        strftime(created, sizeof created, "%Y-%m-%dT%H:%M:%SZ", &tm);
+    }
+    fs_write_string(&w, "rigcal_created", created);
+    fs_writer_seal(&w);
+    rigcal_status_t st = fs_writer_finish(&w);
+    char msg[256] = "";
+    if (st == RIGCAL_STATUS_OK)
+        st = fs_write_file_atomic(msg, sizeof msg, path, w.data, w.length);
+    fs_writer_free(&w);
+    if (st != RIGCAL_STATUS_OK)
+        return refuse(error, st, "%s", st == RIGCAL_STATUS_NOMEM ? "out of memory" : msg);
+    return RIGCAL_STATUS_OK;
+}

@@ -1,0 +1,2 @@
+%YAML:1.0
+image_width: 640

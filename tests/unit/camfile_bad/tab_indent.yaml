@@ -1,0 +1,3 @@
+%YAML:1.0
+camera_matrix: !!opencv-matrix
+	rows: 3
