@@ -1,1 +1,472 @@
 /* SPDX-License-Identifier: MIT */
+/* Camera intrinsics: model list, parameter vectors, OpenCV distortion, projection, Jacobians. */
+#include "rigcal/camera.h"
+
+#include <float.h>
+#include <math.h>
+#include <string.h>
+
+/* fx fy cx cy skew precede the distortion coefficients in every intrinsic vector. */
+#define PINHOLE_PARAMS 5
+
+/* Undistortion stops when the re-distorted point is this close (normalised units) or fails after
+ * this many Newton steps; both are promised by camera.h. */
+#define UNDISTORT_TOL 1e-12
+#define UNDISTORT_MAX_STEPS 50
+
+/* Indices into rigcal_camera_t.dist (OpenCV's order). */
+enum { K1, K2, P1, P2, K3, K4, K5, K6, NDIST };
+
+const char *rigcal_model_name(rigcal_model_t model)
+{
+    switch (model) {
+#define RIGCAL_MODEL_NAME_(name, str, ndist)                                                       \
+    case RIGCAL_MODEL_##name:                                                                      \
+        return str;
+        RIGCAL_MODEL_LIST(RIGCAL_MODEL_NAME_)
+#undef RIGCAL_MODEL_NAME_
+    default:
+        break;
+    }
+    return "unknown";
+}
+
+rigcal_status_t rigcal_model_from_name(rigcal_model_t *model, const char *name)
+{
+    if (!model || !name)
+        return RIGCAL_STATUS_INVAL;
+    for (int m = 0; m < (int)RIGCAL_MODEL_COUNT_; ++m) {
+        if (strcmp(name, rigcal_model_name((rigcal_model_t)m)) == 0) {
+            *model = (rigcal_model_t)m;
+            return RIGCAL_STATUS_OK;
+        }
+    }
+    return RIGCAL_STATUS_NOTFOUND;
+}
+
+int rigcal_model_dist_count(rigcal_model_t model)
+{
+    switch (model) {
+#define RIGCAL_MODEL_NDIST_(name, str, ndist)                                                      \
+    case RIGCAL_MODEL_##name:                                                                      \
+        return ndist;
+        RIGCAL_MODEL_LIST(RIGCAL_MODEL_NDIST_)
+#undef RIGCAL_MODEL_NDIST_
+    default:
+        break;
+    }
+    return 0;
+}
+
+static int model_is_valid(rigcal_model_t model)
+{
+    return (int)model >= 0 && (int)model < (int)RIGCAL_MODEL_COUNT_;
+}
+
+int rigcal_model_param_count(rigcal_model_t model)
+{
+    return model_is_valid(model) ? PINHOLE_PARAMS + rigcal_model_dist_count(model) : 0;
+}
+
+rigcal_status_t rigcal_camera_check(const rigcal_camera_t *camera)
+{
+    if (!camera || !model_is_valid(camera->model))
+        return RIGCAL_STATUS_INVAL;
+    if (camera->width < 0 || camera->height < 0)
+        return RIGCAL_STATUS_INVAL;
+    /* Written as !(x > 0) so NaN fails too. */
+    if (!(camera->fx > 0) || !(camera->fy > 0) || !isfinite(camera->fx) || !isfinite(camera->fy))
+        return RIGCAL_STATUS_INVAL;
+    if (!isfinite(camera->cx) || !isfinite(camera->cy) || !isfinite(camera->skew))
+        return RIGCAL_STATUS_INVAL;
+    int ndist = rigcal_model_dist_count(camera->model);
+    for (int i = 0; i < NDIST; ++i) {
+        if (!isfinite(camera->dist[i]) || (i >= ndist && camera->dist[i] != 0.0))
+            return RIGCAL_STATUS_INVAL;
+    }
+    return RIGCAL_STATUS_OK;
+}
+
+rigcal_status_t rigcal_camera_init(rigcal_camera_t *out, rigcal_model_t model, int32_t width,
+                                   int32_t height, double fx, double fy, double cx, double cy)
+{
+    if (!out)
+        return RIGCAL_STATUS_INVAL;
+    rigcal_camera_t c;
+    memset(&c, 0, sizeof c);
+    c.model = model;
+    c.width = width;
+    c.height = height;
+    c.fx = fx;
+    c.fy = fy;
+    c.cx = cx;
+    c.cy = cy;
+    rigcal_status_t st = rigcal_camera_check(&c);
+    if (st != RIGCAL_STATUS_OK)
+        return st;
+    *out = c;
+    return RIGCAL_STATUS_OK;
+}
+
+rigcal_status_t rigcal_camera_get_params(double *params, size_t capacity, size_t *count,
+                                         const rigcal_camera_t *camera)
+{
+    if (rigcal_camera_check(camera) != RIGCAL_STATUS_OK || (!params && capacity > 0))
+        return RIGCAL_STATUS_INVAL;
+    size_t n = (size_t)rigcal_model_param_count(camera->model);
+    if (count)
+        *count = n;
+    if (capacity < n)
+        return RIGCAL_STATUS_RANGE;
+    params[0] = camera->fx;
+    params[1] = camera->fy;
+    params[2] = camera->cx;
+    params[3] = camera->cy;
+    params[4] = camera->skew;
+    for (size_t i = PINHOLE_PARAMS; i < n; ++i)
+        params[i] = camera->dist[i - PINHOLE_PARAMS];
+    return RIGCAL_STATUS_OK;
+}
+
+rigcal_status_t rigcal_camera_set_params(rigcal_camera_t *camera, const double *params,
+                                         size_t count)
+{
+    if (!camera || !params || !model_is_valid(camera->model))
+        return RIGCAL_STATUS_INVAL;
+    if (count != (size_t)rigcal_model_param_count(camera->model))
+        return RIGCAL_STATUS_INVAL;
+    rigcal_camera_t c = *camera;
+    c.fx = params[0];
+    c.fy = params[1];
+    c.cx = params[2];
+    c.cy = params[3];
+    c.skew = params[4];
+    for (size_t i = PINHOLE_PARAMS; i < count; ++i)
+        c.dist[i - PINHOLE_PARAMS] = params[i];
+    rigcal_status_t st = rigcal_camera_check(&c);
+    if (st != RIGCAL_STATUS_OK)
+        return st;
+    *camera = c;
+    return RIGCAL_STATUS_OK;
+}
+
+/* The distortion at one normalised point and what the callers need of its derivatives. */
+typedef struct {
+    double xy[2];   /* (x'', y'') */
+    double d_xy[4]; /* d(x'',y'')/d(x',y'), row-major */
+    double radial;  /* the radial factor a/b */
+    double slope;   /* d(r radial)/dr: the radial derivative of the distorted radius */
+} distortion_t;
+
+/* OpenCV's distortion (cv::projectPoints; the formulas in camera.h) at (x, y). `d_dist` (may be
+ * NULL) receives d(x'',y'')/d(dist[]) as 2x8 row-major, all eight coefficients in OpenCV's order.
+ * DEGENERATE where the rational denominator is zero to within its own rounding error. */
+static rigcal_status_t distort_eval(distortion_t *out, double *d_dist, const double k[NDIST],
+                                    double x, double y)
+{
+    double r2 = x * x + y * y;
+    double a = 1 + r2 * (k[K1] + r2 * (k[K2] + r2 * k[K3]));
+    double b = 1 + r2 * (k[K4] + r2 * (k[K5] + r2 * k[K6]));
+    double b_size = 1 + r2 * (fabs(k[K4]) + r2 * (fabs(k[K5]) + r2 * fabs(k[K6])));
+    if (!(fabs(b) > 4 * DBL_EPSILON * b_size))
+        return RIGCAL_STATUS_DEGENERATE;
+    double ib = 1 / b;
+    double da = k[K1] + r2 * (2 * k[K2] + 3 * r2 * k[K3]); /* d a / d r2 */
+    double db = k[K4] + r2 * (2 * k[K5] + 3 * r2 * k[K6]);
+    double radial = a * ib;
+    double dradial = (da - radial * db) * ib; /* d radial / d r2, quotient rule */
+    double xy = x * y;
+
+    out->xy[0] = x * radial + 2 * k[P1] * xy + k[P2] * (r2 + 2 * x * x);
+    out->xy[1] = y * radial + k[P1] * (r2 + 2 * y * y) + 2 * k[P2] * xy;
+    /* d r2/dx = 2x, d r2/dy = 2y. */
+    out->d_xy[0] = radial + 2 * x * x * dradial + 2 * k[P1] * y + 6 * k[P2] * x;
+    /* The two mixed partials coincide: the Jacobian is symmetric. */
+    out->d_xy[1] = 2 * xy * dradial + 2 * k[P1] * x + 2 * k[P2] * y;
+    out->d_xy[2] = out->d_xy[1];
+    out->d_xy[3] = radial + 2 * y * y * dradial + 6 * k[P1] * y + 2 * k[P2] * x;
+    out->radial = radial;
+    /* r_d = r radial(r^2), so d r_d / d r = radial + 2 r^2 radial'. */
+    out->slope = radial + 2 * r2 * dradial;
+
+    if (d_dist) {
+        double r4 = r2 * r2, r6 = r4 * r2;
+        double *du = d_dist, *dv = d_dist + NDIST;
+        du[K1] = x * r2 * ib;
+        dv[K1] = y * r2 * ib;
+        du[K2] = x * r4 * ib;
+        dv[K2] = y * r4 * ib;
+        du[K3] = x * r6 * ib;
+        dv[K3] = y * r6 * ib;
+        du[P1] = 2 * xy;
+        dv[P1] = r2 + 2 * y * y;
+        du[P2] = r2 + 2 * x * x;
+        dv[P2] = 2 * xy;
+        /* d(a/b)/d k4 = -(a/b) r2 / b, and likewise with r2^2, r2^3. */
+        du[K4] = -x * radial * r2 * ib;
+        dv[K4] = -y * radial * r2 * ib;
+        du[K5] = -x * radial * r4 * ib;
+        dv[K5] = -y * radial * r4 * ib;
+        du[K6] = -x * radial * r6 * ib;
+        dv[K6] = -y * radial * r6 * ib;
+    }
+    return RIGCAL_STATUS_OK;
+}
+
+rigcal_status_t rigcal_camera_distort(double distorted[2], double d_distorted[4],
+                                      const rigcal_camera_t *camera, const double undistorted[2])
+{
+    if (!distorted || !undistorted || rigcal_camera_check(camera) != RIGCAL_STATUS_OK)
+        return RIGCAL_STATUS_INVAL;
+    if (!isfinite(undistorted[0]) || !isfinite(undistorted[1]))
+        return RIGCAL_STATUS_INVAL;
+    distortion_t d;
+    rigcal_status_t st = distort_eval(&d, NULL, camera->dist, undistorted[0], undistorted[1]);
+    if (st != RIGCAL_STATUS_OK)
+        return st;
+    distorted[0] = d.xy[0];
+    distorted[1] = d.xy[1];
+    if (d_distorted)
+        memcpy(d_distorted, d.d_xy, sizeof d.d_xy);
+    return RIGCAL_STATUS_OK;
+}
+
+static double det2(const double m[4])
+{
+    return m[0] * m[3] - m[1] * m[2];
+}
+
+/* A 2x2 determinant that is not zero to within its rounding error. */
+static int det2_is_regular(const double m[4])
+{
+    double det = det2(m);
+    return fabs(det) > 4 * DBL_EPSILON * (fabs(m[0] * m[3]) + fabs(m[1] * m[2]));
+}
+
+/* One Newton step for distort(p) = target: p - J^-1 (distort(p) - target). */
+static void newton_step(double p[2], const distortion_t *d, const double target[2])
+{
+    double ex = d->xy[0] - target[0], ey = d->xy[1] - target[1];
+    double idet = 1 / det2(d->d_xy);
+    p[0] -= idet * (d->d_xy[3] * ex - d->d_xy[1] * ey);
+    p[1] -= idet * (-d->d_xy[2] * ex + d->d_xy[0] * ey);
+}
+
+static double residual(const distortion_t *d, const double target[2])
+{
+    return hypot(d->xy[0] - target[0], d->xy[1] - target[1]);
+}
+
+/* Inverts the distortion by Newton's method from the distorted point itself (close for the
+ * moderate distortion of real lenses). `out` (may be NULL) receives the distortion evaluated at
+ * the solution, whose Jacobian the caller may invert. */
+static rigcal_status_t undistort_core(double p[2], distortion_t *out, const double k[NDIST],
+                                      const double target[2])
+{
+    distortion_t d;
+    double q[2] = {target[0], target[1]};
+    int steps = 0;
+    for (;;) {
+        if (distort_eval(&d, NULL, k, q[0], q[1]) != RIGCAL_STATUS_OK)
+            return RIGCAL_STATUS_NOCONVERGE;
+        if (residual(&d, target) <= UNDISTORT_TOL)
+            break;
+        if (steps == UNDISTORT_MAX_STEPS || !det2_is_regular(d.d_xy))
+            return RIGCAL_STATUS_NOCONVERGE;
+        newton_step(q, &d, target);
+        ++steps;
+        if (!isfinite(q[0]) || !isfinite(q[1]))
+            return RIGCAL_STATUS_NOCONVERGE;
+    }
+    /* Newton converges quadratically, so one more step from within 1e-12 lands at rounding level;
+     * that keeps pixel round trips near 1e-13 px instead of up to f * 1e-12. Kept only if better.
+     */
+    if (steps < UNDISTORT_MAX_STEPS && residual(&d, target) > 0 && det2_is_regular(d.d_xy)) {
+        double q2[2] = {q[0], q[1]};
+        distortion_t d2;
+        newton_step(q2, &d, target);
+        if (distort_eval(&d2, NULL, k, q2[0], q2[1]) == RIGCAL_STATUS_OK &&
+            residual(&d2, target) < residual(&d, target)) {
+            q[0] = q2[0];
+            q[1] = q2[1];
+            d = d2;
+        }
+    }
+    /* Past the fold-over radius the model maps a second, outer ring of points onto the same
+     * distorted points; Newton can land there. That is not the lens's inverse: the inverse lives
+     * where the distorted radius still grows with the radius (slope > 0), the point is not flipped
+     * through the centre (radial > 0) and the map keeps its orientation (det > 0). */
+    if (!(d.radial > 0) || !(d.slope > 0) || !(det2(d.d_xy) > 0))
+        return RIGCAL_STATUS_NOCONVERGE;
+    p[0] = q[0];
+    p[1] = q[1];
+    if (out)
+        *out = d;
+    return RIGCAL_STATUS_OK;
+}
+
+rigcal_status_t rigcal_camera_undistort(double undistorted[2], const rigcal_camera_t *camera,
+                                        const double distorted[2])
+{
+    if (!undistorted || !distorted || rigcal_camera_check(camera) != RIGCAL_STATUS_OK)
+        return RIGCAL_STATUS_INVAL;
+    if (!isfinite(distorted[0]) || !isfinite(distorted[1]))
+        return RIGCAL_STATUS_INVAL;
+    return undistort_core(undistorted, NULL, camera->dist, distorted);
+}
+
+/* Projection of a normalised undistorted point of an already checked camera. `d_xy` (2x2, may be
+ * NULL) is d(u,v)/d(x',y'); `d_params` as rigcal_camera_project. */
+static rigcal_status_t project_normalised(double uv[2], double d_xy[4], double *d_params,
+                                          const rigcal_camera_t *c, double x, double y)
+{
+    distortion_t d;
+    double d_dist[2 * NDIST];
+    rigcal_status_t st = distort_eval(&d, d_params ? d_dist : NULL, c->dist, x, y);
+    if (st != RIGCAL_STATUS_OK)
+        return st;
+    double xd = d.xy[0], yd = d.xy[1];
+    double u = c->fx * xd + c->skew * yd + c->cx;
+    double v = c->fy * yd + c->cy;
+    /* Far off-axis points overflow; they are as unprojectable as points on the camera plane. */
+    if (!isfinite(u) || !isfinite(v))
+        return RIGCAL_STATUS_DEGENERATE;
+    uv[0] = u;
+    uv[1] = v;
+    if (d_xy) {
+        /* d(u,v)/d(x'',y'') is the upper-triangular K block [fx skew; 0 fy]. */
+        d_xy[0] = c->fx * d.d_xy[0] + c->skew * d.d_xy[2];
+        d_xy[1] = c->fx * d.d_xy[1] + c->skew * d.d_xy[3];
+        d_xy[2] = c->fy * d.d_xy[2];
+        d_xy[3] = c->fy * d.d_xy[3];
+    }
+    if (d_params) {
+        int n = rigcal_model_param_count(c->model);
+        double *du = d_params, *dv = d_params + n;
+        /* fx fy cx cy skew */
+        du[0] = xd;
+        du[1] = 0;
+        du[2] = 1;
+        du[3] = 0;
+        du[4] = yd;
+        dv[0] = 0;
+        dv[1] = yd;
+        dv[2] = 0;
+        dv[3] = 1;
+        dv[4] = 0;
+        for (int j = PINHOLE_PARAMS; j < n; ++j) {
+            int i = j - PINHOLE_PARAMS;
+            du[j] = c->fx * d_dist[i] + c->skew * d_dist[NDIST + i];
+            dv[j] = c->fy * d_dist[NDIST + i];
+        }
+    }
+    return RIGCAL_STATUS_OK;
+}
+
+/* Projection of a finite camera-frame point by a checked camera. */
+static rigcal_status_t project_checked(double uv[2], double d_point[6], double *d_params,
+                                       const rigcal_camera_t *camera, const double p[3])
+{
+    if (!(p[2] > 0))
+        return RIGCAL_STATUS_DEGENERATE;
+    double iz = 1 / p[2];
+    double x = p[0] * iz, y = p[1] * iz;
+    if (!isfinite(x) || !isfinite(y))
+        return RIGCAL_STATUS_DEGENERATE;
+    double d_xy[4];
+    rigcal_status_t st = project_normalised(uv, d_point ? d_xy : NULL, d_params, camera, x, y);
+    if (st != RIGCAL_STATUS_OK || !d_point)
+        return st;
+    /* d(x',y')/d(X,Y,Z) = [1/Z 0 -x'/Z; 0 1/Z -y'/Z]. */
+    for (int r = 0; r < 2; ++r) {
+        d_point[3 * r + 0] = d_xy[2 * r + 0] * iz;
+        d_point[3 * r + 1] = d_xy[2 * r + 1] * iz;
+        d_point[3 * r + 2] = -(d_xy[2 * r + 0] * x + d_xy[2 * r + 1] * y) * iz;
+    }
+    return RIGCAL_STATUS_OK;
+}
+
+static int all_finite(const double *v, int n)
+{
+    for (int i = 0; i < n; ++i) {
+        if (!isfinite(v[i]))
+            return 0;
+    }
+    return 1;
+}
+
+rigcal_status_t rigcal_camera_project(double uv[2], double d_point[6], double *d_params,
+                                      const rigcal_camera_t *camera, const double point[3])
+{
+    if (!uv || !point || rigcal_camera_check(camera) != RIGCAL_STATUS_OK || !all_finite(point, 3))
+        return RIGCAL_STATUS_INVAL;
+    return project_checked(uv, d_point, d_params, camera, point);
+}
+
+rigcal_status_t rigcal_camera_project_pose(double uv[2], double d_rt[12], double d_point[6],
+                                           double *d_params, const rigcal_camera_t *camera,
+                                           const double rt_camera_frame[6], const double point[3])
+{
+    if (!uv || !point || !rt_camera_frame || rigcal_camera_check(camera) != RIGCAL_STATUS_OK ||
+        !all_finite(point, 3) || !all_finite(rt_camera_frame, 6))
+        return RIGCAL_STATUS_INVAL;
+    double pc[3], dpc_rt[18], dpc_point[9], duv_pc[6];
+    int chain = d_rt || d_point;
+    rigcal_pose_transform(pc, d_rt ? dpc_rt : NULL, d_point ? dpc_point : NULL, rt_camera_frame,
+                          point);
+    rigcal_status_t st = project_checked(uv, chain ? duv_pc : NULL, d_params, camera, pc);
+    if (st != RIGCAL_STATUS_OK)
+        return st;
+    /* Chain rule: d uv/d rt = d uv/d pc * d pc/d rt, and likewise for the point. */
+    for (int r = 0; r < 2; ++r) {
+        const double *g = duv_pc + 3 * r;
+        if (d_rt) {
+            for (int j = 0; j < 6; ++j)
+                d_rt[6 * r + j] = g[0] * dpc_rt[j] + g[1] * dpc_rt[6 + j] + g[2] * dpc_rt[12 + j];
+        }
+        if (d_point) {
+            for (int j = 0; j < 3; ++j)
+                d_point[3 * r + j] =
+                    g[0] * dpc_point[j] + g[1] * dpc_point[3 + j] + g[2] * dpc_point[6 + j];
+        }
+    }
+    return RIGCAL_STATUS_OK;
+}
+
+rigcal_status_t rigcal_camera_unproject(double normalised[2], double d_uv[4],
+                                        const rigcal_camera_t *camera, const double uv[2])
+{
+    if (!normalised || !uv || rigcal_camera_check(camera) != RIGCAL_STATUS_OK || !all_finite(uv, 2))
+        return RIGCAL_STATUS_INVAL;
+    const rigcal_camera_t *c = camera;
+    /* Inverse of the upper-triangular K. */
+    double target[2];
+    target[1] = (uv[1] - c->cy) / c->fy;
+    target[0] = (uv[0] - c->cx - c->skew * target[1]) / c->fx;
+    double p[2];
+    distortion_t d;
+    rigcal_status_t st = undistort_core(p, &d, c->dist, target);
+    if (st != RIGCAL_STATUS_OK)
+        return st;
+    normalised[0] = p[0];
+    normalised[1] = p[1];
+    if (d_uv) {
+        /* d(x',y')/d(u,v) = J^-1 * d(x'',y'')/d(u,v), J the distortion Jacobian at the solution
+         * (inverse function theorem); undistort_core guarantees det J > 0. */
+        double idet = 1 / det2(d.d_xy);
+        double ji[4] = {d.d_xy[3] * idet, -d.d_xy[1] * idet, -d.d_xy[2] * idet, d.d_xy[0] * idet};
+        double kx = 1 / c->fx, kxy = -c->skew / (c->fx * c->fy), ky = 1 / c->fy;
+        d_uv[0] = ji[0] * kx;
+        d_uv[1] = ji[0] * kxy + ji[1] * ky;
+        d_uv[2] = ji[2] * kx;
+        d_uv[3] = ji[2] * kxy + ji[3] * ky;
+    }
+    return RIGCAL_STATUS_OK;
+}
+
+void rigcal_camera_pinhole(double uv[2], const rigcal_camera_t *camera, const double normalised[2])
+{
+    double x = normalised[0], y = normalised[1];
+    uv[0] = camera->fx * x + camera->skew * y + camera->cx;
+    uv[1] = camera->fy * y + camera->cy;
+}

@@ -92,7 +92,11 @@ RIGCAL_API rigcal_status_t rigcal_camera_distort(double distorted[2], double d_d
 /* Inverse of rigcal_camera_distort by Newton's method from the distorted point. Converged when the
  * re-distorted point is within 1e-12 of `distorted` (normalised units); NOCONVERGE if it is not
  * within 50 iterations or the Jacobian turns singular (outside the region where the model is
- * invertible). */
+ * invertible), and also if the solution lies past the model's fold-over, where the distorted
+ * radius no longer grows with the radius (d r_d/d r <= 0, the radial factor <= 0 or
+ * det d(x'',y'')/d(x',y') <= 0): such a root solves the equation but is not the lens's inverse.
+ * `undistorted` is written only on success. INVAL for NULL or non-finite inputs or a camera that
+ * fails rigcal_camera_check. */
 RIGCAL_API rigcal_status_t rigcal_camera_undistort(double undistorted[2],
                                                    const rigcal_camera_t *camera,
                                                    const double distorted[2]);
@@ -119,22 +123,25 @@ RIGCAL_API void rigcal_camera_pinhole(double uv[2], const rigcal_camera_t *camer
 
 /* ---- Poses -------------------------------------------------------------------------------------
  * A pose `rt` is 6 doubles: a Rodrigues rotation vector r (radians, axis * angle) then a
- * translation t. rt_b_a maps frame-a coordinates into frame b: X_b = R(r) X_a + t. */
+ * translation t. rt_b_a maps frame-a coordinates into frame b: X_b = R(r) X_a + t.
+ * The void functions below take non-NULL pointers (only Jacobians may be NULL); outputs may alias
+ * inputs; non-finite input gives non-finite output. */
 
 /* R (row-major 3x3) from a rotation vector; `d_rvec` (may be NULL) is dR/dr as 9x3 row-major,
  * row k the derivative of R[k]. Exact near zero angle. */
 RIGCAL_API void rigcal_rotation_from_rvec(double rotation[9], double d_rvec[27],
                                           const double rvec[3]);
 
-/* The rotation vector of a rotation matrix (angle in [0, pi]); stable near 0 and pi. INVAL if
- * `rotation` is not orthonormal within 1e-6. */
+/* The rotation vector of a rotation matrix (angle in [0, pi]; at exactly pi either of the two
+ * equivalent signs); stable near 0 and pi. INVAL if `rotation` is not orthonormal within 1e-6
+ * (each entry of R R^T - I), is a reflection (det < 0, no rotation vector exists), or holds NaN. */
 RIGCAL_API rigcal_status_t rigcal_rvec_from_rotation(double rvec[3], const double rotation[9]);
 
 /* out = R point + t. Jacobians (row-major, may be NULL): d_rt 3x6, d_point 3x3. */
 RIGCAL_API void rigcal_pose_transform(double out[3], double d_rt[18], double d_point[9],
                                       const double rt[6], const double point[3]);
 
-/* rt_c_a = rt_c_b * rt_b_a. */
+/* rt_c_a = rt_c_b * rt_b_a; its rotation angle is in [0, pi] (rigcal_rvec_from_rotation). */
 RIGCAL_API void rigcal_pose_compose(double rt_c_a[6], const double rt_c_b[6],
                                     const double rt_b_a[6]);
 
