@@ -54,6 +54,14 @@ write_basic_package_version_file("${CMAKE_CURRENT_BINARY_DIR}/rigcalConfigVersio
 install(FILES "${CMAKE_CURRENT_BINARY_DIR}/rigcalConfig.cmake"
               "${CMAKE_CURRENT_BINARY_DIR}/rigcalConfigVersion.cmake"
         DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/rigcal)
+# A static library's users need its private dependencies on their link line too.
+if(BUILD_SHARED_LIBS)
+  set(RIGCAL_PC_LIBS "-lrigcal")
+  set(RIGCAL_PC_LIBS_PRIVATE "-lnlopt -lm -lstdc++")
+else()
+  set(RIGCAL_PC_LIBS "-lrigcal -lnlopt -lm -lstdc++")
+  set(RIGCAL_PC_LIBS_PRIVATE "")
+endif()
 configure_file(cmake/rigcal.pc.in "${CMAKE_CURRENT_BINARY_DIR}/rigcal.pc" @ONLY)
 install(FILES "${CMAKE_CURRENT_BINARY_DIR}/rigcal.pc" DESTINATION ${CMAKE_INSTALL_LIBDIR}/pkgconfig)
 

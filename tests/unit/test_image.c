@@ -14,7 +14,8 @@ static void test_image_wrap_is_a_view(void **state)
     (void)state;
     uint8_t buf[4 * 10];
     rigcal_image_t im;
-    assert_int_equal(rigcal_image_wrap(&im, buf, 3, 4, 10, RIGCAL_IMAGE_GREY8, 0), RIGCAL_STATUS_OK);
+    assert_int_equal(rigcal_image_wrap(&im, buf, 3, 4, 10, RIGCAL_IMAGE_GREY8, 0),
+                     RIGCAL_STATUS_OK);
     assert_ptr_equal(im.data, buf);
     assert_int_equal(im.bits, 8);
     assert_ptr_equal(rigcal_image_row(&im, 2), buf + 20);
@@ -40,7 +41,8 @@ static void test_image_wrap_rejects_bad_geometry(void **state)
                      RIGCAL_STATUS_INVAL);
     assert_int_equal(rigcal_image_wrap(&im, buf, 1 << 15, 1 << 14, 1 << 16, RIGCAL_IMAGE_GREY16, 0),
                      RIGCAL_STATUS_INVAL); /* 2^29 pixels */
-    assert_int_equal(rigcal_image_wrap(&im, buf, 4, 4, 8, RIGCAL_IMAGE_GREY16, 10), RIGCAL_STATUS_OK);
+    assert_int_equal(rigcal_image_wrap(&im, buf, 4, 4, 8, RIGCAL_IMAGE_GREY16, 10),
+                     RIGCAL_STATUS_OK);
     assert_int_equal(im.bits, 10);
 }
 

@@ -14,8 +14,8 @@ static void test_status_every_code_has_message_and_name(void **state)
 {
     (void)state;
 #define CHECK_(name, value, msg)                                                                   \
-    assert_string_equal(rigcal_strerror(RIGCAL_STATUS_##name), msg);                             \
-    assert_string_equal(rigcal_status_name(RIGCAL_STATUS_##name), #name);                         \
+    assert_string_equal(rigcal_strerror(RIGCAL_STATUS_##name), msg);                               \
+    assert_string_equal(rigcal_status_name(RIGCAL_STATUS_##name), #name);                          \
     assert_int_equal(RIGCAL_STATUS_##name, value);
     RIGCAL_STATUS_LIST(CHECK_)
 #undef CHECK_

@@ -27,9 +27,9 @@ typedef enum {
 typedef struct {
     int32_t width;
     int32_t height;
-    size_t stride_bytes;          /* >= width * bytes per pixel */
+    size_t stride_bytes; /* >= width * bytes per pixel */
     rigcal_image_format_t format;
-    int32_t bits;                 /* significant bits: 8 for GREY8, 1..16 for GREY16 (Y10 = 10) */
+    int32_t bits; /* significant bits: 8 for GREY8, 1..16 for GREY16 (Y10 = 10) */
     void *data;
 } rigcal_image_t;
 
