@@ -2,6 +2,8 @@
 /* Image files: PNM by hand, PNG through libpng, JPEG through libjpeg-turbo; atomic writes. */
 #include "imageio.h"
 
+#include "rigcal/rigfile.h"
+
 #include <errno.h>
 #include <fcntl.h>
 #include <setjmp.h>
@@ -1131,97 +1133,6 @@ rigcal_status_t rigcal_imageio_encode_png(void **out_data, size_t *out_size,
 
 /* ---- atomic writes ---------------------------------------------------------------------- */
 
-static int write_all(int fd, const uint8_t *p, size_t n)
-{
-    while (n > 0) {
-        ssize_t put = write(fd, p, n);
-        if (put < 0 && errno == EINTR)
-            continue;
-        if (put < 0)
-            return -1;
-        p += put;
-        n -= (size_t)put;
-    }
-    return 0;
-}
-
-rigcal_status_t rigcal_imageio_write_file(const char *path, const void *data, size_t size,
-                                          char *msg, size_t msg_size)
-{
-    set_msg(msg, msg_size, "%s", "");
-    size_t len = path ? strlen(path) : 0;
-    if (len == 0 || path[len - 1] == '/' || (!data && size)) {
-        set_msg(msg, msg_size, "%s", !data && size ? "no data given" : "no file name given");
-        return RIGCAL_STATUS_INVAL;
-    }
-    const char *slash = strrchr(path, '/');
-    const size_t dir_len = slash ? (size_t)(slash - path) + 1 : 0; /* with the '/' */
-    const char *base = path + dir_len;
-    char *tmp = malloc(dir_len + 256);
-    char *dir = malloc(dir_len + 2);
-    if (!tmp || !dir) {
-        free(tmp);
-        free(dir);
-        set_msg(msg, msg_size, "out of memory writing '%s'", path);
-        return RIGCAL_STATUS_NOMEM;
-    }
-    if (dir_len) {
-        memcpy(dir, path, dir_len);
-        dir[dir_len] = '\0';
-    } else {
-        strcpy(dir, ".");
-    }
-    /* O_EXCL with our own name instead of mkstemp, so the new file gets 0666 & ~umask like any
-     * file the user creates, not mkstemp's 0600. */
-    int fd = -1;
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    for (unsigned attempt = 0; attempt < 100 && fd < 0; attempt++) {
-        snprintf(tmp, dir_len + 256, "%.*s.%.200s.tmp-%ld-%lx", (int)dir_len, path, base,
-                 (long)getpid(), (unsigned long)ts.tv_nsec + attempt);
-        fd = open(tmp, O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0666);
-        if (fd < 0 && errno != EEXIST)
-            break;
-    }
-    rigcal_status_t st = RIGCAL_STATUS_OK;
-    if (fd < 0) {
-        set_msg(msg, msg_size, "cannot create a temporary file in '%s' for '%s': %s", dir, path,
-                strerror(errno));
-        st = RIGCAL_STATUS_IO;
-    } else {
-        const char *failed = NULL;
-        if (write_all(fd, data, size) != 0)
-            failed = "write";
-        else if (fsync(fd) != 0)
-            failed = "sync";
-        int e = errno;
-        if (close(fd) != 0 && !failed) {
-            failed = "close";
-            e = errno;
-        }
-        if (!failed && rename(tmp, path) != 0) {
-            failed = "rename the temporary file onto";
-            e = errno;
-        }
-        if (failed) {
-            unlink(tmp);
-            set_msg(msg, msg_size, "cannot %s '%s': %s", failed, path, strerror(e));
-            st = RIGCAL_STATUS_IO;
-        } else {
-            /* Make the rename itself durable. Best effort: the new file is already complete and
-             * in place, and some file systems cannot sync a folder. */
-            int dfd = open(dir, O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-            if (dfd >= 0) {
-                (void)fsync(dfd);
-                close(dfd);
-            }
-        }
-    }
-    free(tmp);
-    free(dir);
-    return st;
-}
-
 typedef rigcal_status_t (*encode_fn)(void **, size_t *, const rigcal_image_t *, char *, size_t);
 
 static rigcal_status_t encode_and_write(encode_fn encode, const char *path,
@@ -1236,7 +1147,7 @@ static rigcal_status_t encode_and_write(encode_fn encode, const char *path,
     rigcal_status_t st = encode(&buf, &size, image, msg, msg_size);
     if (st != RIGCAL_STATUS_OK)
         return st;
-    st = rigcal_imageio_write_file(path, buf, size, msg, msg_size);
+    st = rigcal_file_write_atomic(path, buf, size, msg, msg_size);
     free(buf);
     return st;
 }

@@ -152,20 +152,11 @@ rigcal_status_t rigcal_imageio_encode_pgm(void **out_data, size_t *out_size,
 rigcal_status_t rigcal_imageio_encode_png(void **out_data, size_t *out_size,
                                           const rigcal_image_t *image, char *msg, size_t msg_size);
 
-/* Writes `size` bytes at `data` to `path` atomically: into a new temporary file in the same
- * folder (named ".NAME.tmp-*", created with mode 0666 & ~umask), fsync, rename over `path`, then
- * fsync of the folder. Either the old content of `path` (or no file) or the complete new content
- * is there after a crash; on failure the temporary file is removed and an existing `path` is not
- * touched. A symbolic link at `path` is replaced, not followed. `data` may be NULL if `size` is 0.
- * INVAL for a NULL or empty `path`, or one ending in '/'; IO with the system's reason otherwise. */
-rigcal_status_t rigcal_imageio_write_file(const char *path, const void *data, size_t size,
-                                          char *msg, size_t msg_size);
-
-/* rigcal_imageio_encode_pgm, then rigcal_imageio_write_file. */
+/* rigcal_imageio_encode_pgm, then rigcal_file_write_atomic (rigcal/rigfile.h). */
 rigcal_status_t rigcal_imageio_write_pgm(const char *path, const rigcal_image_t *image, char *msg,
                                          size_t msg_size);
 
-/* rigcal_imageio_encode_png, then rigcal_imageio_write_file. */
+/* rigcal_imageio_encode_png, then rigcal_file_write_atomic (rigcal/rigfile.h). */
 rigcal_status_t rigcal_imageio_write_png(const char *path, const rigcal_image_t *image, char *msg,
                                          size_t msg_size);
 

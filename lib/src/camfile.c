@@ -250,7 +250,7 @@ rigcal_status_t rigcal_camera_file_save(rigcal_file_error_t *error, const char *
     rigcal_status_t st = fs_writer_finish(&w);
     char msg[256] = "";
     if (st == RIGCAL_STATUS_OK)
-        st = fs_write_file_atomic(msg, sizeof msg, path, w.data, w.length);
+        st = rigcal_file_write_atomic(path, w.data, w.length, msg, sizeof msg);
     fs_writer_free(&w);
     if (st != RIGCAL_STATUS_OK)
         return refuse(error, st, "%s", st == RIGCAL_STATUS_NOMEM ? "out of memory" : msg);

@@ -2,6 +2,8 @@
 /* Private: a strict reader and writer for the YAML subset that OpenCV's cv::FileStorage uses. */
 #include "fsyaml.h"
 
+#include "rigcal/rigfile.h"
+
 #include <errno.h>
 #include <fcntl.h>
 #include <limits.h>
@@ -11,6 +13,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
+#include <time.h>
 #include <unistd.h>
 
 /* What cv::FileStorage writes, and what this reader accepts:
@@ -697,67 +700,95 @@ void fs_writer_free(fs_writer_t *w)
 
 /* ---- Files --------------------------------------------------------------------------------- */
 
-rigcal_status_t fs_write_file_atomic(char *msg, size_t msg_size, const char *path, const void *data,
-                                     size_t length)
+static int write_all(int fd, const uint8_t *p, size_t n)
 {
-    if (!path || (!data && length))
-        return RIGCAL_STATUS_INVAL;
-    size_t n = strlen(path);
-    char *tmp = malloc(n + 16);
-    if (!tmp)
-        return RIGCAL_STATUS_NOMEM;
-    snprintf(tmp, n + 16, "%s.tmp.XXXXXX", path);
-    int fd = mkstemp(tmp);
-    if (fd < 0) {
-        set_msg(msg, msg_size, "cannot create a temporary file beside %s: %s", path,
-                strerror(errno));
-        free(tmp);
-        return RIGCAL_STATUS_IO;
-    }
-    const char *step = NULL;
-    int err = 0;
-    const char *p = data;
-    size_t left = length;
-    while (left > 0 && !step) {
-        ssize_t k = write(fd, p, left);
-        if (k < 0 && errno == EINTR)
+    while (n > 0) {
+        ssize_t put = write(fd, p, n);
+        if (put < 0 && errno == EINTR)
             continue;
-        if (k <= 0) {
-            err = k < 0 ? errno : ENOSPC;
-            step = "write";
-        } else {
-            p += k;
-            left -= (size_t)k;
-        }
+        if (put < 0)
+            return -1;
+        p += put;
+        n -= (size_t)put;
     }
-    if (!step && fchmod(fd, 0644) != 0)
-        err = errno, step = "chmod";
-    if (!step && fsync(fd) != 0)
-        err = errno, step = "fsync";
-    if (close(fd) != 0 && !step)
-        err = errno, step = "close";
-    if (!step && rename(tmp, path) != 0)
-        err = errno, step = "rename";
-    if (step) {
-        unlink(tmp);
-        set_msg(msg, msg_size, "writing %s failed at %s: %s", path, step, strerror(err));
+    return 0;
+}
+
+rigcal_status_t rigcal_file_write_atomic(const char *path, const void *data, size_t size, char *msg,
+                                         size_t msg_size)
+{
+    set_msg(msg, msg_size, "%s", "");
+    size_t len = path ? strlen(path) : 0;
+    if (len == 0 || path[len - 1] == '/' || (!data && size)) {
+        set_msg(msg, msg_size, "%s", !data && size ? "no data given" : "no file name given");
+        return RIGCAL_STATUS_INVAL;
+    }
+    const char *slash = strrchr(path, '/');
+    const size_t dir_len = slash ? (size_t)(slash - path) + 1 : 0; /* with the '/' */
+    const char *base = path + dir_len;
+    char *tmp = malloc(dir_len + 256);
+    char *dir = malloc(dir_len + 2);
+    if (!tmp || !dir) {
         free(tmp);
-        return RIGCAL_STATUS_IO;
+        free(dir);
+        set_msg(msg, msg_size, "out of memory writing '%s'", path);
+        return RIGCAL_STATUS_NOMEM;
+    }
+    if (dir_len) {
+        memcpy(dir, path, dir_len);
+        dir[dir_len] = '\0';
+    } else {
+        strcpy(dir, ".");
+    }
+    /* O_EXCL with our own name instead of mkstemp, so the new file gets 0666 & ~umask like any
+     * file the user creates, not mkstemp's 0600. */
+    int fd = -1;
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    for (unsigned attempt = 0; attempt < 100 && fd < 0; attempt++) {
+        snprintf(tmp, dir_len + 256, "%.*s.%.200s.tmp-%ld-%lx", (int)dir_len, path, base,
+                 (long)getpid(), (unsigned long)ts.tv_nsec + attempt);
+        fd = open(tmp, O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0666);
+        if (fd < 0 && errno != EEXIST)
+            break;
+    }
+    rigcal_status_t st = RIGCAL_STATUS_OK;
+    if (fd < 0) {
+        set_msg(msg, msg_size, "cannot create a temporary file in '%s' for '%s': %s", dir, path,
+                strerror(errno));
+        st = RIGCAL_STATUS_IO;
+    } else {
+        const char *failed = NULL;
+        if (write_all(fd, data, size) != 0)
+            failed = "write";
+        else if (fsync(fd) != 0)
+            failed = "sync";
+        int e = errno;
+        if (close(fd) != 0 && !failed) {
+            failed = "close";
+            e = errno;
+        }
+        if (!failed && rename(tmp, path) != 0) {
+            failed = "rename the temporary file onto";
+            e = errno;
+        }
+        if (failed) {
+            unlink(tmp);
+            set_msg(msg, msg_size, "cannot %s '%s': %s", failed, path, strerror(e));
+            st = RIGCAL_STATUS_IO;
+        } else {
+            /* Make the rename itself durable. Best effort: the new file is already complete and
+             * in place, and some file systems cannot sync a folder. */
+            int dfd = open(dir, O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+            if (dfd >= 0) {
+                (void)fsync(dfd);
+                close(dfd);
+            }
+        }
     }
     free(tmp);
-    /* The rename is durable only once the folder's entry is on disk. */
-    char *dir = strdup(path);
-    if (dir) {
-        char *slash = strrchr(dir, '/');
-        const char *d = slash ? (slash == dir ? "/" : (*slash = '\0', dir)) : ".";
-        int dfd = open(d, O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-        if (dfd >= 0) {
-            fsync(dfd);
-            close(dfd);
-        }
-        free(dir);
-    }
-    return RIGCAL_STATUS_OK;
+    free(dir);
+    return st;
 }
 
 rigcal_status_t fs_read_file(char **data, size_t *length, char *msg, size_t msg_size,

@@ -73,12 +73,6 @@ uint32_t fs_crc32(const void *data, size_t length);
 rigcal_status_t fs_writer_finish(fs_writer_t *w);
 void fs_writer_free(fs_writer_t *w);
 
-/* Writes `length` bytes to `path` atomically: a temporary file in the same folder, fsync,
- * rename over `path`, fsync of the folder. On any failure the temporary file is removed and an
- * existing `path` is untouched. IO with `msg` naming the step and errno text. */
-rigcal_status_t fs_write_file_atomic(char *msg, size_t msg_size, const char *path, const void *data,
-                                     size_t length);
-
 /* Reads a whole file of at most `max_bytes` into a NUL-terminated malloc'd buffer. IO / RANGE
  * with a message. */
 rigcal_status_t fs_read_file(char **data, size_t *length, char *msg, size_t msg_size,

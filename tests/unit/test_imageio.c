@@ -20,6 +20,7 @@
 #include <cmocka.h>
 
 #include "imageio.h"
+#include "rigcal/rigfile.h"
 
 #define CORPUS RIGCAL_FIXTURES "/../fuzz/corpus"
 #define BAD_DIR RIGCAL_FIXTURES "/../unit/imageio_bad"
@@ -1156,10 +1157,10 @@ static void test_imageio_null_arguments(void **state)
     assert_null(file);
     assert_int_equal(size, 0);
     assert_int_equal(rigcal_imageio_write_pgm(NULL, NULL, msg, sizeof msg), RIGCAL_STATUS_INVAL);
-    assert_int_equal(rigcal_imageio_write_file("", "x", 1, msg, sizeof msg), RIGCAL_STATUS_INVAL);
-    assert_int_equal(rigcal_imageio_write_file("dir/", "x", 1, msg, sizeof msg),
+    assert_int_equal(rigcal_file_write_atomic("", "x", 1, msg, sizeof msg), RIGCAL_STATUS_INVAL);
+    assert_int_equal(rigcal_file_write_atomic("dir/", "x", 1, msg, sizeof msg),
                      RIGCAL_STATUS_INVAL);
-    assert_int_equal(rigcal_imageio_write_file("x", NULL, 1, msg, sizeof msg), RIGCAL_STATUS_INVAL);
+    assert_int_equal(rigcal_file_write_atomic("x", NULL, 1, msg, sizeof msg), RIGCAL_STATUS_INVAL);
     /* No message buffer, or a tiny one, is fine. */
     assert_int_equal(rigcal_imageio_decode(&out, "P5 1 1 0\n", 9, NULL, NULL, 0),
                      RIGCAL_STATUS_FORMAT);

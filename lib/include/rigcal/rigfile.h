@@ -67,6 +67,16 @@ RIGCAL_API rigcal_status_t rigcal_camera_file_save(rigcal_file_error_t *error, c
                                                    const rigcal_camera_t *camera,
                                                    const rigcal_camera_info_t *info);
 
+/* Writes `size` bytes at `data` to `path` atomically: into a new temporary file in the same
+ * folder (named ".NAME.tmp-*", created with mode 0666 & ~umask), fsync, rename over `path`, then
+ * fsync of the folder. Either the old content of `path` (or no file) or the complete new content
+ * is there after a crash; on failure the temporary file is removed and an existing `path` is not
+ * touched. A symbolic link at `path` is replaced, not followed. `data` may be NULL if `size` is 0;
+ * `msg` (may be NULL) receives the reason on failure, "" on success.
+ * INVAL for a NULL or empty `path`, or one ending in '/'; NOMEM; IO with the system's reason. */
+RIGCAL_API rigcal_status_t rigcal_file_write_atomic(const char *path, const void *data, size_t size,
+                                                    char *msg, size_t msg_size);
+
 #ifdef __cplusplus
 }
 #endif
