@@ -1,0 +1,247 @@
+/* SPDX-License-Identifier: MIT */
+/* Small plane-geometry helpers for identification: homographies, circle conics, ellipses. */
+#include "identify_geom.h"
+
+#include <math.h>
+#include <string.h>
+
+int ig_solve(double *a, double *b, int n)
+{
+    for (int col = 0; col < n; col++) {
+        int piv = col;
+        for (int r = col + 1; r < n; r++)
+            if (fabs(a[r * n + col]) > fabs(a[piv * n + col]))
+                piv = r;
+        double scale = 0.0;
+        for (int k = 0; k < n; k++)
+            scale = fmax(scale, fabs(a[col * n + k]));
+        if (!(fabs(a[piv * n + col]) > 1e-14 * fmax(scale, 1e-300)))
+            return -1;
+        if (piv != col) {
+            for (int k = 0; k < n; k++) {
+                double t = a[col * n + k];
+                a[col * n + k] = a[piv * n + k];
+                a[piv * n + k] = t;
+            }
+            double t = b[col];
+            b[col] = b[piv];
+            b[piv] = t;
+        }
+        for (int r = col + 1; r < n; r++) {
+            double f = a[r * n + col] / a[col * n + col];
+            if (f == 0.0)
+                continue;
+            for (int k = col; k < n; k++)
+                a[r * n + k] -= f * a[col * n + k];
+            b[r] -= f * b[col];
+        }
+    }
+    for (int r = n - 1; r >= 0; r--) {
+        double s = b[r];
+        for (int k = r + 1; k < n; k++)
+            s -= a[r * n + k] * b[k];
+        b[r] = s / a[r * n + r];
+        if (!isfinite(b[r]))
+            return -1;
+    }
+    return 0;
+}
+
+int ig_inv3(double out[9], const double m[9])
+{
+    double c0 = m[4] * m[8] - m[5] * m[7];
+    double c1 = m[5] * m[6] - m[3] * m[8];
+    double c2 = m[3] * m[7] - m[4] * m[6];
+    double det = m[0] * c0 + m[1] * c1 + m[2] * c2;
+    double norm = 0.0;
+    for (int k = 0; k < 9; k++)
+        norm = fmax(norm, fabs(m[k]));
+    if (!(fabs(det) > 1e-300) || !(fabs(det) > 1e-15 * norm * norm * norm))
+        return -1;
+    double id = 1.0 / det;
+    out[0] = c0 * id;
+    out[1] = (m[2] * m[7] - m[1] * m[8]) * id;
+    out[2] = (m[1] * m[5] - m[2] * m[4]) * id;
+    out[3] = c1 * id;
+    out[4] = (m[0] * m[8] - m[2] * m[6]) * id;
+    out[5] = (m[2] * m[3] - m[0] * m[5]) * id;
+    out[6] = c2 * id;
+    out[7] = (m[1] * m[6] - m[0] * m[7]) * id;
+    out[8] = (m[0] * m[4] - m[1] * m[3]) * id;
+    return 0;
+}
+
+void ig_mul3(double out[9], const double a[9], const double b[9])
+{
+    double t[9];
+    for (int r = 0; r < 3; r++)
+        for (int c = 0; c < 3; c++)
+            t[r * 3 + c] = a[r * 3] * b[c] + a[r * 3 + 1] * b[3 + c] + a[r * 3 + 2] * b[6 + c];
+    memcpy(out, t, sizeof t);
+}
+
+/* Hartley's normalisation: centroid to the origin, mean distance sqrt(2). */
+static int normaliser(double t[9], const double (*p)[2], const double *w, size_t n)
+{
+    double sw = 0.0, mx = 0.0, my = 0.0;
+    for (size_t k = 0; k < n; k++) {
+        double wk = w ? w[k] : 1.0;
+        sw += wk;
+        mx += wk * p[k][0];
+        my += wk * p[k][1];
+    }
+    if (!(sw > 0.0))
+        return -1;
+    mx /= sw;
+    my /= sw;
+    double md = 0.0;
+    for (size_t k = 0; k < n; k++)
+        md += (w ? w[k] : 1.0) * ig_len(p[k][0] - mx, p[k][1] - my);
+    md /= sw;
+    if (!(md > 0.0) || !isfinite(md))
+        return -1;
+    double s = sqrt(2.0) / md;
+    double tt[9] = {s, 0, -s * mx, 0, s, -s * my, 0, 0, 1};
+    memcpy(t, tt, sizeof tt);
+    return 0;
+}
+
+int ig_homography_fit(double h[9], const double (*src)[2], const double (*dst)[2], const double *w,
+                      size_t n)
+{
+    if (n < 4)
+        return -1;
+    double ts[9], td[9];
+    if (normaliser(ts, src, w, n) || normaliser(td, dst, w, n))
+        return -1;
+    double ata[64] = {0}, atb[8] = {0};
+    for (size_t k = 0; k < n; k++) {
+        double wk = w ? w[k] : 1.0;
+        double x = ts[0] * src[k][0] + ts[2], y = ts[4] * src[k][1] + ts[5];
+        double u = td[0] * dst[k][0] + td[2], v = td[4] * dst[k][1] + td[5];
+        double r1[8] = {x, y, 1, 0, 0, 0, -x * u, -y * u};
+        double r2[8] = {0, 0, 0, x, y, 1, -x * v, -y * v};
+        for (int i = 0; i < 8; i++) {
+            for (int j = i; j < 8; j++)
+                ata[i * 8 + j] += wk * (r1[i] * r1[j] + r2[i] * r2[j]);
+            atb[i] += wk * (r1[i] * u + r2[i] * v);
+        }
+    }
+    for (int i = 0; i < 8; i++)
+        for (int j = 0; j < i; j++)
+            ata[i * 8 + j] = ata[j * 8 + i];
+    if (ig_solve(ata, atb, 8))
+        return -1;
+    double hn[9] = {atb[0], atb[1], atb[2], atb[3], atb[4], atb[5], atb[6], atb[7], 1.0};
+    double tdi[9];
+    if (ig_inv3(tdi, td))
+        return -1;
+    ig_mul3(h, tdi, hn);
+    ig_mul3(h, h, ts);
+    if (!(fabs(h[8]) > 1e-300))
+        return -1;
+    double s = 1.0 / h[8];
+    for (int k = 0; k < 9; k++) {
+        h[k] *= s;
+        if (!isfinite(h[k]))
+            return -1;
+    }
+    return 0;
+}
+
+int ig_homography_apply(double out[2], const double h[9], double x, double y)
+{
+    double wz = h[6] * x + h[7] * y + h[8];
+    if (!(fabs(wz) > 1e-300))
+        return -1;
+    out[0] = (h[0] * x + h[1] * y + h[2]) / wz;
+    out[1] = (h[3] * x + h[4] * y + h[5]) / wz;
+    return isfinite(out[0]) && isfinite(out[1]) ? 0 : -1;
+}
+
+int ig_homography_jacobian(double jac[4], const double h[9], double x, double y)
+{
+    double wz = h[6] * x + h[7] * y + h[8];
+    if (!(fabs(wz) > 1e-300))
+        return -1;
+    double u = (h[0] * x + h[1] * y + h[2]) / wz;
+    double v = (h[3] * x + h[4] * y + h[5]) / wz;
+    jac[0] = (h[0] - u * h[6]) / wz;
+    jac[1] = (h[1] - u * h[7]) / wz;
+    jac[2] = (h[3] - v * h[6]) / wz;
+    jac[3] = (h[4] - v * h[7]) / wz;
+    return 0;
+}
+
+int ig_circle_image(ig_ellipse_t *out, const double h[9], double x, double y, double r)
+{
+    double hi[9];
+    if (ig_inv3(hi, h))
+        return -1;
+    double c[9] = {1, 0, -x, 0, 1, -y, -x, -y, x * x + y * y - r * r};
+    /* Q = H^-T C H^-1 */
+    double t[9], q[9], hit[9];
+    ig_mul3(t, c, hi);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            hit[i * 3 + j] = hi[j * 3 + i];
+    ig_mul3(q, hit, t);
+    double det2 = q[0] * q[4] - q[1] * q[3];
+    if (!(fabs(det2) > 0.0))
+        return -1;
+    double a01 = 0.5 * (q[1] + q[3]);
+    double b0 = 0.5 * (q[2] + q[6]), b1 = 0.5 * (q[5] + q[7]);
+    double cx = -(q[4] * b0 - a01 * b1) / det2;
+    double cy = -(q[0] * b1 - a01 * b0) / det2;
+    double f = b0 * cx + b1 * cy + q[8];
+    if (!(f != 0.0))
+        return -1;
+    /* (p - c)^T S (p - c) = 1 with S = Q2 / -f; E = S^-1. */
+    double s0 = q[0] / -f, s1 = a01 / -f, s2 = q[4] / -f;
+    double ds = s0 * s2 - s1 * s1;
+    if (!(s0 > 0.0) || !(ds > 0.0))
+        return -1;
+    out->c[0] = cx;
+    out->c[1] = cy;
+    out->e[0] = s2 / ds;
+    out->e[1] = -s1 / ds;
+    out->e[2] = s0 / ds;
+    return isfinite(out->e[0]) && isfinite(out->e[2]) && isfinite(cx) && isfinite(cy) ? 0 : -1;
+}
+
+int ig_shape_compare(double *size, double *aniso, const double a[3], const double b[3])
+{
+    double da = a[0] * a[2] - a[1] * a[1];
+    double db = b[0] * b[2] - b[1] * b[1];
+    if (!(da > 0.0) || !(db > 0.0))
+        return -1;
+    /* a^-1 b: trace = (a2 b0 - 2 a1 b1 + a0 b2) / da, det = db / da. */
+    double tr = (a[2] * b[0] - 2.0 * a[1] * b[1] + a[0] * b[2]) / da;
+    double det = db / da;
+    double disc = sqrt(fmax(0.0, 0.25 * tr * tr - det));
+    double l1 = 0.5 * tr + disc, l2 = 0.5 * tr - disc;
+    if (!(l2 > 0.0))
+        return -1;
+    *size = sqrt(sqrt(det));
+    *aniso = sqrt(l1 / l2);
+    return 0;
+}
+
+void ig_sqrt2(double out[3], const double m[3])
+{
+    double sd = sqrt(fmax(0.0, m[0] * m[2] - m[1] * m[1]));
+    double t = sqrt(m[0] + m[2] + 2.0 * sd);
+    out[0] = (m[0] + sd) / t;
+    out[1] = m[1] / t;
+    out[2] = (m[2] + sd) / t;
+}
+
+void ig_invsqrt2(double out[3], const double m[3])
+{
+    double s[3];
+    ig_sqrt2(s, m);
+    double d = s[0] * s[2] - s[1] * s[1];
+    out[0] = s[2] / d;
+    out[1] = -s[1] / d;
+    out[2] = s[0] / d;
+}

@@ -1,0 +1,963 @@
+/* SPDX-License-Identifier: MIT */
+/* Tests of rigcal_identify: exact cases, bad input, and random projected scenes (zero mislabels).
+ */
+#include <math.h>
+#include <setjmp.h>
+#include <stdarg.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include <cmocka.h>
+
+#include "rigcal/detect.h"
+
+#ifndef IDENT_SCENES_PER_CLASS
+#define IDENT_SCENES_PER_CLASS 60 /* per target and scenario class; the soak raises it */
+#endif
+#ifndef IDENT_SEED_BASE
+#define IDENT_SEED_BASE 0 /* the soak draws other scenes */
+#endif
+
+/* ---- A deterministic RNG (splitmix64) --------------------------------------------------- */
+
+typedef struct {
+    uint64_t s;
+} rng_t;
+
+static uint64_t rng_next(rng_t *r)
+{
+    uint64_t z = (r->s += 0x9e3779b97f4a7c15ull);
+    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
+    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
+    return z ^ (z >> 31);
+}
+
+static double urand(rng_t *r)
+{
+    return (double)(rng_next(r) >> 11) * (1.0 / 9007199254740992.0);
+}
+
+static double uniform(rng_t *r, double a, double b)
+{
+    return a + (b - a) * urand(r);
+}
+
+static double gauss(rng_t *r)
+{
+    double u = urand(r), v = urand(r);
+    return sqrt(-2.0 * log(u + 1e-300)) * cos(2.0 * M_PI * v);
+}
+
+/* ---- The test's own pinhole projection of circles ------------------------------------------ */
+
+static void mat3_mul(double o[9], const double a[9], const double b[9])
+{
+    double t[9];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            t[i * 3 + j] = a[i * 3] * b[j] + a[i * 3 + 1] * b[3 + j] + a[i * 3 + 2] * b[6 + j];
+    memcpy(o, t, sizeof t);
+}
+
+static int mat3_inv(double o[9], const double m[9])
+{
+    double det = m[0] * (m[4] * m[8] - m[5] * m[7]) - m[1] * (m[3] * m[8] - m[5] * m[6]) +
+                 m[2] * (m[3] * m[7] - m[4] * m[6]);
+    if (fabs(det) < 1e-300)
+        return -1;
+    o[0] = (m[4] * m[8] - m[5] * m[7]) / det;
+    o[1] = (m[2] * m[7] - m[1] * m[8]) / det;
+    o[2] = (m[1] * m[5] - m[2] * m[4]) / det;
+    o[3] = (m[5] * m[6] - m[3] * m[8]) / det;
+    o[4] = (m[0] * m[8] - m[2] * m[6]) / det;
+    o[5] = (m[2] * m[3] - m[0] * m[5]) / det;
+    o[6] = (m[3] * m[7] - m[4] * m[6]) / det;
+    o[7] = (m[1] * m[6] - m[0] * m[7]) / det;
+    o[8] = (m[0] * m[4] - m[1] * m[3]) / det;
+    return 0;
+}
+
+/* Rotation about unit axis k by angle t (Rodrigues). */
+static void rot_axis(double R[9], const double k[3], double t)
+{
+    double c = cos(t), s = sin(t), v = 1.0 - c;
+    R[0] = c + k[0] * k[0] * v;
+    R[1] = k[0] * k[1] * v - k[2] * s;
+    R[2] = k[0] * k[2] * v + k[1] * s;
+    R[3] = k[1] * k[0] * v + k[2] * s;
+    R[4] = c + k[1] * k[1] * v;
+    R[5] = k[1] * k[2] * v - k[0] * s;
+    R[6] = k[2] * k[0] * v - k[1] * s;
+    R[7] = k[2] * k[1] * v + k[0] * s;
+    R[8] = c + k[2] * k[2] * v;
+}
+
+typedef struct {
+    double f, cx, cy;
+    int w, h;
+    double R[9], t[3]; /* camera <- target */
+    int mirror;        /* project the target's mirror image (x -> -x) */
+} view_t;
+
+/* Ellipse (centre, semi-axes major/minor, angle) imaging the circle; -1 if not an ellipse in front
+ * of the camera. */
+static int project_circle(double c[2], double ax[2], double *ang, const view_t *v, double x,
+                          double y, double r)
+{
+    double xs = v->mirror ? -x : x;
+    /* every point of the circle must lie in front of the camera */
+    double zc = v->R[6] * xs + v->R[7] * y + v->t[2];
+    if (zc - r * hypot(v->R[6], v->R[7]) < 1e-3 * zc || zc <= 0.0)
+        return -1;
+    double K[9] = {v->f, 0, v->cx, 0, v->f, v->cy, 0, 0, 1};
+    double M[9] = {v->R[0], v->R[1], v->t[0], v->R[3], v->R[4], v->t[1], v->R[6], v->R[7], v->t[2]};
+    if (v->mirror) {
+        M[0] = -M[0];
+        M[3] = -M[3];
+        M[6] = -M[6];
+        xs = x;
+    }
+    double H[9], Hi[9];
+    mat3_mul(H, K, M);
+    if (mat3_inv(Hi, H))
+        return -1;
+    double C[9] = {1, 0, -xs, 0, 1, -y, -xs, -y, xs * xs + y * y - r * r};
+    double T[9], Q[9], HiT[9];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            HiT[i * 3 + j] = Hi[j * 3 + i];
+    mat3_mul(T, C, Hi);
+    mat3_mul(Q, HiT, T);
+    double A = Q[0], B = 0.5 * (Q[1] + Q[3]), Cc = Q[4];
+    double D = 0.5 * (Q[2] + Q[6]), E = 0.5 * (Q[5] + Q[7]), F = Q[8];
+    double det = A * Cc - B * B;
+    if (!(det > 0.0) && !(det < 0.0))
+        return -1;
+    c[0] = (B * E - Cc * D) / det;
+    c[1] = (B * D - A * E) / det;
+    double k = -(D * c[0] + E * c[1] + F);
+    double s0 = A / k, s1 = B / k, s2 = Cc / k;
+    double tr = s0 + s2, dt = s0 * s2 - s1 * s1;
+    if (!(dt > 0.0) || !(tr > 0.0))
+        return -1;
+    double disc = sqrt(fmax(0.0, 0.25 * tr * tr - dt));
+    double l_small = 0.5 * tr - disc, l_big = 0.5 * tr + disc;
+    ax[0] = 1.0 / sqrt(l_small);
+    ax[1] = 1.0 / sqrt(l_big);
+    /* major axis: eigenvector of S for the small eigenvalue */
+    *ang = 0.5 * atan2(2.0 * s1, s0 - s2) + 0.5 * M_PI;
+    return 0;
+}
+
+static void make_blob(rigcal_blob_t *b, rng_t *rng, const double c[2], const double ax[2],
+                      double ang, double sigma, int ring, double inner_ratio)
+{
+    memset(b, 0, sizeof *b);
+    b->ellipse[0] = c[0] + sigma * gauss(rng);
+    b->ellipse[1] = c[1] + sigma * gauss(rng);
+    double a = ax[0] * (1.0 + 0.01 * gauss(rng)) + 0.05 * gauss(rng);
+    double bb = ax[1] * (1.0 + 0.01 * gauss(rng)) + 0.05 * gauss(rng);
+    if (bb > a) {
+        double t = a;
+        a = bb;
+        bb = t;
+        ang += 0.5 * M_PI;
+    }
+    b->axes[0] = fmax(a, 0.5);
+    b->axes[1] = fmax(bb, 0.5);
+    b->angle = fmod(ang + 0.01 * gauss(rng) + 4.0 * M_PI, M_PI);
+    double ct = cos(b->angle), st = sin(b->angle);
+    double ia = 1.0 / (b->axes[0] * b->axes[0]), ib = 1.0 / (b->axes[1] * b->axes[1]);
+    double qa = ct * ct * ia + st * st * ib, qb = 2.0 * ct * st * (ia - ib),
+           qc = st * st * ia + ct * ct * ib;
+    double u = b->ellipse[0], v = b->ellipse[1];
+    double con[6] = {qa,
+                     qb,
+                     qc,
+                     -2 * qa * u - qb * v,
+                     -2 * qc * v - qb * u,
+                     qa * u * u + qb * u * v + qc * v * v - 1.0};
+    double n = 0;
+    for (int k = 0; k < 6; k++)
+        n += con[k] * con[k];
+    for (int k = 0; k < 6; k++)
+        b->conic[k] = con[k] / sqrt(n);
+    b->residual_px = 0.05;
+    b->cov[0] = b->cov[3] = sigma * sigma;
+    b->area_px = M_PI * b->axes[0] * b->axes[1];
+    b->contrast = 80.0;
+    b->n_edges = (int32_t)(2.0 * M_PI * sqrt(b->axes[0] * b->axes[1]));
+    b->ring = ring;
+    b->inner_ratio = ring ? inner_ratio * (1.0 + 0.02 * gauss(rng)) : 0.0;
+}
+
+/* ---- Scenes ---------------------------------------------------------------------------------- */
+
+enum { SC_FULL, SC_CLUTTER, SC_PARTIAL, SC_MIRROR, SC_TWO, SC_COUNT };
+static const char *const sc_name[SC_COUNT] = {"full view", "cluttered", "partial+clutter", "mirror",
+                                              "two targets"};
+
+#define MAX_BLOBS 4096
+
+typedef struct {
+    rigcal_blob_t blobs[MAX_BLOBS];
+    int32_t owner[MAX_BLOBS];  /* instance (0, 1) of the target, -1 clutter */
+    int32_t circle[MAX_BLOBS]; /* circle index for target blobs */
+    size_t n;
+    size_t visible[2];
+    double tilt, r_px; /* of the scene's pose, for failure reports */
+} scene_t;
+
+typedef struct {
+    const rigcal_circle_t *c;
+    size_t n;
+    rigcal_target_info_t info;
+    double cxy[2]; /* centre of the circle set, mm */
+    double extent; /* largest distance from the centre, mm */
+    double r_reg;
+} tgt_t;
+
+static void tgt_init(tgt_t *t, const rigcal_target_t *target)
+{
+    t->c = rigcal_target_circles(target, &t->n);
+    assert_int_equal(rigcal_target_get_info(&t->info, target), RIGCAL_STATUS_OK);
+    double x0 = INFINITY, y0 = INFINITY, x1 = -INFINITY, y1 = -INFINITY;
+    for (size_t k = 0; k < t->n; k++) {
+        x0 = fmin(x0, t->c[k].x - t->c[k].radius);
+        x1 = fmax(x1, t->c[k].x + t->c[k].radius);
+        y0 = fmin(y0, t->c[k].y - t->c[k].radius);
+        y1 = fmax(y1, t->c[k].y + t->c[k].radius);
+    }
+    t->cxy[0] = 0.5 * (x0 + x1);
+    t->cxy[1] = 0.5 * (y0 + y1);
+    t->extent = 0.5 * hypot(x1 - x0, y1 - y0);
+    t->r_reg = t->info.radius > 0 ? t->info.radius : t->c[0].radius;
+}
+
+/* A random pose: in-plane rotation, tilt up to 70 degrees about a random in-plane axis, distance
+ * from the wanted size of a regular circle (px), target centre at normalised image point (nx, ny).
+ * The print faces the camera (front_z) unless the view is a mirror one. */
+static void random_view(view_t *v, rng_t *rng, const tgt_t *t, double r_px, double nx, double ny,
+                        double tilt)
+{
+    v->w = 1280;
+    v->h = 960;
+    v->f = uniform(rng, 700.0, 2200.0);
+    v->cx = 639.5 + uniform(rng, -20, 20);
+    v->cy = 479.5 + uniform(rng, -20, 20);
+    double base[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+    if (t->info.front_z > 0) {
+        base[4] = -1;
+        base[8] = -1;
+    }
+    double zaxis[3] = {0, 0, 1};
+    double Rz[9], Rt[9], tmp[9];
+    rot_axis(Rz, zaxis, uniform(rng, 0, 2 * M_PI));
+    double phi = uniform(rng, 0, 2 * M_PI);
+    double axis[3] = {cos(phi), sin(phi), 0};
+    rot_axis(Rt, axis, tilt);
+    mat3_mul(tmp, Rz, base);
+    mat3_mul(v->R, Rt, tmp);
+    double z = v->f * t->r_reg / r_px * sqrt(cos(tilt));
+    double c[3] = {v->R[0] * t->cxy[0] + v->R[1] * t->cxy[1],
+                   v->R[3] * t->cxy[0] + v->R[4] * t->cxy[1],
+                   v->R[6] * t->cxy[0] + v->R[7] * t->cxy[1]};
+    v->t[0] = nx * z - c[0];
+    v->t[1] = ny * z - c[1];
+    v->t[2] = z - c[2];
+    v->mirror = 0;
+}
+
+/* Projects the target into the scene: circles cut by the border, too small or too thin (axis
+ * ratio under 0.2, the detector's default) are not blobs (the detector rejects them); `drop` is the
+ * chance a visible circle is occluded. Returns the number of circles that are blobs; `allin` tells
+ * whether every circle was in view. */
+static size_t add_target(scene_t *s, rng_t *rng, const tgt_t *t, const view_t *v, int inst,
+                         double drop, double sigma, int *allin, double (*dropped)[4],
+                         size_t *ndropped)
+{
+    size_t n = 0;
+    *allin = 1;
+    for (size_t k = 0; k < t->n; k++) {
+        double c[2], ax[2], ang;
+        if (project_circle(c, ax, &ang, v, t->c[k].x, t->c[k].y, t->c[k].radius)) {
+            *allin = 0;
+            continue;
+        }
+        int cut = c[0] - ax[0] < 1.0 || c[1] - ax[0] < 1.0 || c[0] + ax[0] > v->w - 2.0 ||
+                  c[1] + ax[0] > v->h - 2.0 || ax[1] < 1.5 || ax[1] < 0.2 * ax[0];
+        if (cut)
+            *allin = 0;
+        if (cut || urand(rng) < drop || s->n >= MAX_BLOBS) {
+            if (dropped && *ndropped < 256) {
+                dropped[*ndropped][0] = c[0];
+                dropped[*ndropped][1] = c[1];
+                dropped[*ndropped][2] = ax[0];
+                dropped[*ndropped][3] = cut;
+                (*ndropped)++;
+            }
+            continue;
+        }
+        int ring = t->c[k].kind == RIGCAL_CIRCLE_RING;
+        make_blob(&s->blobs[s->n], rng, c, ax, ang, sigma, ring,
+                  ring ? t->c[k].inner_radius / t->c[k].radius : 0.0);
+        s->owner[s->n] = inst;
+        s->circle[s->n] = (int32_t)k;
+        s->n++;
+        n++;
+    }
+    return n;
+}
+
+/* Random ellipses that overlap no other blob and no circle cut by the border (which is there,
+ * just not a blob); some copy the size of a target blob. Clutter that would be indistinguishable
+ * from an occluded circle (its place and size) is not generated: no method can tell them apart. */
+static void add_clutter(scene_t *s, rng_t *rng, size_t count, int w, int h,
+                        const double (*dropped)[4], size_t ndropped)
+{
+    size_t ntarget = s->n;
+    for (size_t q = 0, tries = 0; q < count && tries < 20 * count && s->n < MAX_BLOBS; tries++) {
+        double ax[2], ang = uniform(rng, 0, M_PI);
+        if (ntarget > 0 && urand(rng) < 0.4) {
+            const rigcal_blob_t *tb = &s->blobs[rng_next(rng) % ntarget];
+            ax[0] = tb->axes[0];
+            ax[1] = tb->axes[1];
+            if (urand(rng) < 0.5)
+                ang = tb->angle;
+        } else {
+            ax[0] = exp(uniform(rng, log(2.0), log(150.0)));
+            ax[1] = ax[0] * uniform(rng, 0.25, 1.0);
+        }
+        double c[2] = {uniform(rng, ax[0], w - ax[0]), uniform(rng, ax[0], h - ax[0])};
+        int ok = 1;
+        for (size_t k = 0; k < s->n && ok; k++)
+            ok = hypot(c[0] - s->blobs[k].ellipse[0], c[1] - s->blobs[k].ellipse[1]) >
+                 ax[0] + s->blobs[k].axes[0] + 1.0;
+        for (size_t k = 0; k < ndropped && ok; k++) {
+            double d = hypot(c[0] - dropped[k][0], c[1] - dropped[k][1]);
+            ok = dropped[k][3] ? d > ax[0] + dropped[k][2] + 1.0
+                               : !(d < dropped[k][2] && fabs(ax[0] / dropped[k][2] - 1.0) < 0.3);
+        }
+        if (!ok)
+            continue;
+        int ring = urand(rng) < 0.1;
+        make_blob(&s->blobs[s->n], rng, c, ax, ang, 0.1, ring, uniform(rng, 0.2, 0.8));
+        s->owner[s->n] = -1;
+        s->circle[s->n] = -1;
+        s->n++;
+        q++;
+    }
+}
+
+static void shuffle(scene_t *s, rng_t *rng)
+{
+    for (size_t k = s->n; k > 1; k--) {
+        size_t j = rng_next(rng) % k;
+        rigcal_blob_t tb = s->blobs[k - 1];
+        s->blobs[k - 1] = s->blobs[j];
+        s->blobs[j] = tb;
+        int32_t to = s->owner[k - 1], tc = s->circle[k - 1];
+        s->owner[k - 1] = s->owner[j];
+        s->circle[k - 1] = s->circle[j];
+        s->owner[j] = to;
+        s->circle[j] = tc;
+    }
+}
+
+/* Builds a scene of class `sc`. Returns 0, or -1 when the random pose gave nothing usable. */
+static int make_scene(scene_t *s, rng_t *rng, const tgt_t *t, int sc)
+{
+    s->n = 0;
+    s->visible[0] = s->visible[1] = 0;
+    double tilt = uniform(rng, 0.0, 70.0 * M_PI / 180.0);
+    double r_px = exp(uniform(rng, log(4.0), log(150.0)));
+    double sigma = uniform(rng, 0.05, 0.3);
+    s->tilt = tilt;
+    s->r_px = r_px;
+    double dropped[256][4];
+    size_t ndropped = 0;
+    view_t v;
+    int allin = 0;
+    if (sc == SC_TWO) {
+        /* two copies side by side, each at half the image */
+        for (int inst = 0; inst < 2; inst++) {
+            for (int tries = 0; tries < 40; tries++) {
+                random_view(&v, rng, t, r_px, inst ? 0.25 * 1280 / v.f : -0.25 * 1280 / v.f, 0.0,
+                            tilt);
+                size_t mark = s->n, dmark = ndropped;
+                s->visible[inst] =
+                    add_target(s, rng, t, &v, inst, 0.0, sigma, &allin, dropped, &ndropped);
+                int clash = 0;
+                for (size_t a = mark; a < s->n && !clash; a++)
+                    for (size_t b = 0; b < mark && !clash; b++)
+                        clash = hypot(s->blobs[a].ellipse[0] - s->blobs[b].ellipse[0],
+                                      s->blobs[a].ellipse[1] - s->blobs[b].ellipse[1]) <
+                                s->blobs[a].axes[0] + s->blobs[b].axes[0] + 1.0;
+                if (!clash && s->visible[inst] >= 4)
+                    break;
+                s->n = mark;
+                ndropped = dmark;
+                s->visible[inst] = 0;
+                r_px *= 0.85;
+            }
+        }
+        add_clutter(s, rng, (size_t)uniform(rng, 0, 30), v.w, v.h, (const double(*)[4])dropped,
+                    ndropped);
+        shuffle(s, rng);
+        return s->visible[0] + s->visible[1] >= 8 ? 0 : -1;
+    }
+    int full = sc != SC_PARTIAL;
+    for (int tries = 0; tries < 60; tries++) {
+        double nx, ny;
+        if (full) {
+            nx = uniform(rng, -0.25, 0.25);
+            ny = uniform(rng, -0.2, 0.2);
+        } else {
+            nx = uniform(rng, -0.6, 0.6);
+            ny = uniform(rng, -0.45, 0.45);
+        }
+        random_view(&v, rng, t, r_px, nx, ny, tilt);
+        v.mirror = sc == SC_MIRROR;
+        s->n = 0;
+        ndropped = 0;
+        s->visible[0] = add_target(s, rng, t, &v, 0, full ? 0.0 : uniform(rng, 0.0, 0.2), sigma,
+                                   &allin, dropped, &ndropped);
+        if (full ? allin : s->visible[0] >= 4)
+            break;
+        if (full)
+            r_px = fmax(2.0, r_px * 0.85);
+    }
+    if (full && !allin)
+        return -1;
+    size_t nclutter = 0;
+    if (sc == SC_CLUTTER)
+        nclutter = (size_t)uniform(rng, 10, 100);
+    else if (sc == SC_PARTIAL || sc == SC_MIRROR)
+        nclutter = (size_t)uniform(rng, 0, 30);
+    add_clutter(s, rng, nclutter, v.w, v.h, (const double(*)[4])dropped, ndropped);
+    shuffle(s, rng);
+    return 0;
+}
+
+/* ---- Scoring -----------------------------------------------------------------------------------
+ */
+
+typedef struct {
+    size_t scenes, complete, any, circles_visible, circles_labelled, mislabels;
+} stats_t;
+
+/* Counts mislabels of one identification: a circle given a blob that is not its projection (for
+ * two targets: labels must all come from one instance). */
+static size_t score(stats_t *st, const scene_t *s, const int32_t *lab, size_t nc, int sc,
+                    int chiral)
+{
+    size_t bad = 0, n = 0;
+    int inst = -1;
+    for (size_t k = 0; k < nc; k++) {
+        if (lab[k] < 0)
+            continue;
+        n++;
+        if (lab[k] >= (int32_t)s->n) {
+            bad++;
+            continue;
+        }
+        int32_t o = s->owner[lab[k]];
+        if (sc == SC_MIRROR && chiral) {
+            bad++;
+            continue;
+        }
+        if (o < 0 || s->circle[lab[k]] != (int32_t)k) {
+            if (!(sc == SC_MIRROR && o >= 0))
+                bad++;
+            continue;
+        }
+        if (inst < 0)
+            inst = o;
+        else if (o != inst)
+            bad++;
+    }
+    st->scenes++;
+    st->any += n > 0;
+    st->complete += n == nc;
+    st->circles_visible += s->visible[0] + (sc == SC_TWO ? 0 : 0);
+    st->circles_labelled += n;
+    st->mislabels += bad;
+    return bad;
+}
+
+typedef struct {
+    const char *spec;
+    const char *text; /* target file text instead of a spec */
+    int chiral;       /* no reflection maps the target onto itself: mirror views must fail */
+    int expect_full;  /* full views should be identified (else: refused by symmetry) */
+} tcase_t;
+
+static rigcal_target_t *make_target(const tcase_t *tc)
+{
+    rigcal_target_t *t = NULL;
+    rigcal_target_error_t err;
+    rigcal_status_t st = tc->text ? rigcal_target_parse(&t, &err, tc->text, strlen(tc->text))
+                                  : rigcal_target_from_spec(&t, &err, tc->spec);
+    if (st != RIGCAL_STATUS_OK)
+        fprintf(stderr, "target %s: %s (%s)\n", tc->spec, rigcal_strerror(st), err.message);
+    assert_int_equal(st, RIGCAL_STATUS_OK);
+    return t;
+}
+
+static void log_stderr(void *user, rigcal_log_level_t level, const char *message)
+{
+    (void)user;
+    (void)level;
+    fprintf(stderr, "    %s\n", message);
+}
+
+/* Parameters with the library's log on stderr when RIGCAL_TEST_LOG is set. */
+static void test_params(rigcal_identify_params_t *p)
+{
+    rigcal_identify_params_init(p);
+    if (getenv("RIGCAL_TEST_LOG")) {
+        p->log.fn = log_stderr;
+        p->log.max_level = RIGCAL_LOG_DEBUG;
+    }
+}
+
+/* Runs `per_class` random scenes of every class on the target and asserts zero mislabels. */
+static void run_random(const tcase_t *tc, uint64_t seed, size_t per_class)
+{
+    rigcal_target_t *target = make_target(tc);
+    tgt_t t;
+    tgt_init(&t, target);
+    scene_t *s = malloc(sizeof *s);
+    int32_t *lab = malloc(t.n * sizeof *lab);
+    assert_non_null(s);
+    assert_non_null(lab);
+    rng_t rng = {seed};
+    stats_t st[SC_COUNT];
+    memset(st, 0, sizeof st);
+    rigcal_identify_params_t p;
+    test_params(&p);
+    size_t total_bad = 0;
+    double t_total = 0.0;
+    size_t calls = 0;
+    for (int sc = 0; sc < SC_COUNT; sc++) {
+        if (sc == SC_MIRROR && !tc->chiral)
+            continue;
+        for (size_t q = 0; q < per_class; q++) {
+            if (make_scene(s, &rng, &t, sc))
+                continue;
+            rigcal_identify_result_t res;
+            struct timespec a, b;
+            clock_gettime(CLOCK_MONOTONIC, &a);
+            rigcal_status_t r = rigcal_identify(lab, t.n, &res, s->blobs, s->n, target, &p);
+            clock_gettime(CLOCK_MONOTONIC, &b);
+            t_total += (double)(b.tv_sec - a.tv_sec) + 1e-9 * (double)(b.tv_nsec - a.tv_nsec);
+            calls++;
+            assert_true(r == RIGCAL_STATUS_OK || r == RIGCAL_STATUS_NOTFOUND);
+            assert_true(res.reason[sizeof res.reason - 1] == '\0');
+            if (r == RIGCAL_STATUS_NOTFOUND) {
+                for (size_t k = 0; k < t.n; k++)
+                    assert_int_equal(lab[k], -1);
+                assert_true(strncmp(res.reason, "not found", 9) == 0);
+            } else {
+                assert_true(res.n_identified > 0);
+                assert_true(res.complete ? res.reason[0] == '\0'
+                                         : strncmp(res.reason, "partial", 7) == 0);
+            }
+            size_t bad = score(&st[sc], s, lab, t.n, sc, tc->chiral);
+            if (getenv("RIGCAL_TEST_LOG") && sc <= SC_CLUTTER && !res.complete)
+                fprintf(stderr, "  missed %s %s scene %zu (tilt %.0f deg, r %.1f px): %s\n",
+                        tc->spec, sc_name[sc], q, s->tilt * 180 / M_PI, s->r_px, res.reason);
+            if (bad) {
+                fprintf(stderr,
+                        "MISLABEL target %s class %s scene %zu (tilt %.0f deg, r %.1f px): %zu "
+                        "bad; %s\n",
+                        tc->spec, sc_name[sc], q, s->tilt * 180 / M_PI, s->r_px, bad, res.reason);
+                for (size_t k = 0; k < t.n; k++)
+                    if (lab[k] >= 0)
+                        fprintf(stderr, "  circle %zu (id %d) <- blob %d: instance %d circle %d\n",
+                                k, t.c[k].id, lab[k], s->owner[lab[k]], s->circle[lab[k]]);
+            }
+            total_bad += bad;
+        }
+    }
+    printf("  %-44s", tc->spec);
+    for (int sc = 0; sc < SC_COUNT; sc++) {
+        if (!st[sc].scenes)
+            continue;
+        printf(" | %s: %zu scenes, %.1f%% complete, %.1f%% labelled, %zu bad", sc_name[sc],
+               st[sc].scenes, 100.0 * (double)st[sc].complete / (double)st[sc].scenes,
+               100.0 * (double)st[sc].any / (double)st[sc].scenes, st[sc].mislabels);
+    }
+    printf(" | %.3f ms/call\n", calls ? 1e3 * t_total / (double)calls : 0.0);
+    if (tc->expect_full)
+        assert_true(st[SC_FULL].complete * 10 >= st[SC_FULL].scenes * 9);
+    else
+        assert_int_equal(st[SC_FULL].any, 0);
+    assert_int_equal(total_bad, 0);
+    free(s);
+    free(lab);
+    rigcal_target_destroy(target);
+}
+
+/* A target file without a lattice: four ring markers and eight dots at irregular places. */
+static const char custom_text[] = "name custom-rings\n"
+                                  "ring 0 0 0 10 5\n"
+                                  "ring 1 120 5 10 5\n"
+                                  "ring 2 110 95 10 5\n"
+                                  "ring 3 -5 80 10 5\n"
+                                  "circle 4 40 20 6\n"
+                                  "circle 5 70 30 6\n"
+                                  "circle 6 30 60 6\n"
+                                  "circle 7 85 65 6\n"
+                                  "circle 8 55 85 6\n"
+                                  "circle 9 20 35 6\n"
+                                  "circle 10 95 40 6\n"
+                                  "circle 11 60 55 6\n";
+
+static const tcase_t cases[] = {
+    {"cumcm2008", NULL, 1, 1},
+    {"agrid:11x4:20:5", NULL, 0, 1},
+    {"grid:10x10:20:5,dot=0:0:10", NULL, 0, 1},
+    {"grid:10x12:3.5:0.9,ring=2:2:0.45:1.2,ring=2:8:0.45:1.2,ring=6:2:0.45:1.2", NULL, 1, 1},
+    {"hex:8x11:12:4,dot=0:0:5.8,ring=7:9:2", NULL, 1, 1},
+    {"custom-rings", custom_text, 1, 1},
+    {"grid:7x7:20:6", NULL, 0, 0},
+    {"grid:6x9:20:6", NULL, 0, 0},
+};
+
+static void test_identify_random_cumcm2008(void **state)
+{
+    (void)state;
+    run_random(&cases[0], IDENT_SEED_BASE + 1, IDENT_SCENES_PER_CLASS);
+}
+
+static void test_identify_random_asymmetric(void **state)
+{
+    (void)state;
+    run_random(&cases[1], IDENT_SEED_BASE + 2, IDENT_SCENES_PER_CLASS);
+}
+
+static void test_identify_random_origin_dot_grid(void **state)
+{
+    (void)state;
+    run_random(&cases[2], IDENT_SEED_BASE + 3, IDENT_SCENES_PER_CLASS);
+}
+
+static void test_identify_random_ring_marker_plate(void **state)
+{
+    (void)state;
+    run_random(&cases[3], IDENT_SEED_BASE + 4, IDENT_SCENES_PER_CLASS);
+}
+
+static void test_identify_random_hexagonal_markers(void **state)
+{
+    (void)state;
+    run_random(&cases[4], IDENT_SEED_BASE + 5, IDENT_SCENES_PER_CLASS);
+}
+
+static void test_identify_random_custom_rings(void **state)
+{
+    (void)state;
+    run_random(&cases[5], IDENT_SEED_BASE + 6, IDENT_SCENES_PER_CLASS);
+}
+
+static void test_identify_random_symmetric_refused(void **state)
+{
+    (void)state;
+    run_random(&cases[6], IDENT_SEED_BASE + 7, IDENT_SCENES_PER_CLASS / 2);
+    run_random(&cases[7], IDENT_SEED_BASE + 8, IDENT_SCENES_PER_CLASS / 2);
+}
+
+/* ---- Exact cases and bad input ------------------------------------------------------------- */
+
+/* Blobs of every circle of `target` seen head-on from the print side at `scale` px/mm. */
+static size_t head_on(rigcal_blob_t *b, const rigcal_target_t *target, double scale, int mirror)
+{
+    size_t n;
+    const rigcal_circle_t *c = rigcal_target_circles(target, &n);
+    rigcal_target_info_t info;
+    assert_int_equal(rigcal_target_get_info(&info, target), RIGCAL_STATUS_OK);
+    rng_t rng = {99};
+    for (size_t k = 0; k < n; k++) {
+        /* front_z = -1: x right, y down in the image; +1: y up */
+        double u = 600 + scale * (mirror ? -c[k].x : c[k].x);
+        double v = 450 + scale * (info.front_z > 0 ? -c[k].y : c[k].y);
+        double ctr[2] = {u, v}, ax[2] = {scale * c[k].radius, scale * c[k].radius};
+        make_blob(&b[k], &rng, ctr, ax, 0.0, 0.0, c[k].kind == RIGCAL_CIRCLE_RING,
+                  c[k].kind == RIGCAL_CIRCLE_RING ? c[k].inner_radius / c[k].radius : 0.0);
+    }
+    return n;
+}
+
+static void test_identify_params_defaults(void **state)
+{
+    (void)state;
+    rigcal_identify_params_t p;
+    memset(&p, 0xab, sizeof p);
+    rigcal_identify_params_init(&p);
+    assert_null(p.log.fn);
+    assert_true(p.max_prediction_error == 0.25);
+    rigcal_identify_params_init(NULL);
+}
+
+static void test_identify_cumcm2008_head_on(void **state)
+{
+    (void)state;
+    rigcal_target_t *t = NULL;
+    assert_int_equal(rigcal_target_create_builtin(&t, "cumcm2008"), RIGCAL_STATUS_OK);
+    rigcal_blob_t b[5];
+    size_t n = head_on(b, t, 3.78, 0);
+    /* reverse the blob order so that blob index != circle index */
+    rigcal_blob_t r[5];
+    for (size_t k = 0; k < n; k++)
+        r[k] = b[n - 1 - k];
+    int32_t lab[5];
+    rigcal_identify_result_t res;
+    assert_int_equal(rigcal_identify(lab, 5, &res, r, n, t, NULL), RIGCAL_STATUS_OK);
+    for (int32_t k = 0; k < 5; k++)
+        assert_int_equal(lab[k], 4 - k);
+    assert_true(res.complete);
+    assert_int_equal(res.n_identified, 5);
+    assert_string_equal(res.reason, "");
+    /* the homography maps A (-50, 50) to its blob */
+    const double *h = res.homography;
+    double w = h[6] * -50 + h[7] * 50 + h[8];
+    assert_true(fabs((h[0] * -50 + h[1] * 50 + h[2]) / w - (600 - 50 * 3.78)) < 1e-6);
+    assert_true(fabs((h[3] * -50 + h[4] * 50 + h[5]) / w - (450 - 50 * 3.78)) < 1e-6);
+    assert_true(h[8] == 1.0);
+    rigcal_target_destroy(t);
+}
+
+static void test_identify_cumcm2008_mirror_rejected(void **state)
+{
+    (void)state;
+    rigcal_target_t *t = NULL;
+    assert_int_equal(rigcal_target_create_builtin(&t, "cumcm2008"), RIGCAL_STATUS_OK);
+    rigcal_blob_t b[5];
+    size_t n = head_on(b, t, 3.78, 1);
+    int32_t lab[5];
+    rigcal_identify_result_t res;
+    assert_int_equal(rigcal_identify(lab, 5, &res, b, n, t, NULL), RIGCAL_STATUS_NOTFOUND);
+    for (int k = 0; k < 5; k++)
+        assert_int_equal(lab[k], -1);
+    assert_int_equal(res.n_identified, 0);
+    assert_true(strstr(res.reason, "mirror-free") != NULL);
+    rigcal_target_destroy(t);
+}
+
+static void test_identify_cumcm2008_missing_circle_refused(void **state)
+{
+    (void)state;
+    rigcal_target_t *t = NULL;
+    assert_int_equal(rigcal_target_create_builtin(&t, "cumcm2008"), RIGCAL_STATUS_OK);
+    rigcal_blob_t b[5];
+    head_on(b, t, 3.78, 0);
+    int32_t lab[5];
+    rigcal_identify_result_t res;
+    /* without B the four corners form a square: any labelling would be a guess */
+    b[1] = b[4];
+    assert_int_equal(rigcal_identify(lab, 5, &res, b, 4, t, NULL), RIGCAL_STATUS_NOTFOUND);
+    for (int k = 0; k < 5; k++)
+        assert_int_equal(lab[k], -1);
+    rigcal_target_destroy(t);
+}
+
+static void test_identify_symmetric_grid_reason(void **state)
+{
+    (void)state;
+    rigcal_target_t *t = NULL;
+    assert_int_equal(rigcal_target_create_grid(&t, RIGCAL_TARGET_GRID, 6, 9, 20, 6),
+                     RIGCAL_STATUS_OK);
+    rigcal_blob_t b[54];
+    size_t n = head_on(b, t, 2.0, 0);
+    int32_t lab[54];
+    rigcal_identify_result_t res;
+    assert_int_equal(rigcal_identify(lab, 54, &res, b, n, t, NULL), RIGCAL_STATUS_NOTFOUND);
+    assert_string_equal(res.reason,
+                        "not found: orientation ambiguous (grid has 180° symmetry and no marker)");
+    rigcal_target_destroy(t);
+}
+
+static void test_identify_origin_dot_partial(void **state)
+{
+    (void)state;
+    rigcal_target_t *t = NULL;
+    rigcal_target_error_t err;
+    assert_int_equal(rigcal_target_from_spec(&t, &err, "grid:10x10:20:5,dot=0:0:10"),
+                     RIGCAL_STATUS_OK);
+    rigcal_blob_t b[100], keep[100];
+    int32_t truth[100];
+    size_t n = head_on(b, t, 2.0, 0), m = 0;
+    /* only the 5x4 corner with the origin dot is in view */
+    const rigcal_circle_t *c = rigcal_target_circles(t, &n);
+    for (size_t k = 0; k < n; k++)
+        if (c[k].row < 4 && c[k].col < 5) {
+            truth[k] = (int32_t)m;
+            keep[m++] = b[k];
+        } else {
+            truth[k] = -1;
+        }
+    int32_t lab[100];
+    rigcal_identify_result_t res;
+    assert_int_equal(rigcal_identify(lab, 100, &res, keep, m, t, NULL), RIGCAL_STATUS_OK);
+    for (size_t k = 0; k < n; k++)
+        assert_int_equal(lab[k], truth[k]);
+    assert_int_equal(res.n_identified, 20);
+    assert_false(res.complete);
+    assert_string_equal(res.reason, "partial: 20 of 100 circles; 80 not seen (out of view, cut "
+                                    "by the border, occluded or rejected)");
+    /* the same corner without its dot: nothing fixes the position */
+    size_t z = 0;
+    for (size_t k = 0; k < m; k++)
+        if (keep[k].axes[0] < 15.0)
+            keep[z++] = keep[k];
+    assert_int_equal(rigcal_identify(lab, 100, &res, keep, z, t, NULL), RIGCAL_STATUS_NOTFOUND);
+    assert_true(strstr(res.reason, "position ambiguous") != NULL);
+    rigcal_target_destroy(t);
+}
+
+static void test_identify_bad_input(void **state)
+{
+    (void)state;
+    rigcal_target_t *t = NULL;
+    assert_int_equal(rigcal_target_create_builtin(&t, "cumcm2008"), RIGCAL_STATUS_OK);
+    rigcal_blob_t b[8];
+    size_t n = head_on(b, t, 3.78, 0);
+    int32_t lab[5];
+    rigcal_identify_result_t res;
+    rigcal_identify_params_t p;
+    rigcal_identify_params_init(&p);
+    assert_int_equal(rigcal_identify(NULL, 5, &res, b, n, t, &p), RIGCAL_STATUS_INVAL);
+    assert_int_equal(rigcal_identify(lab, 5, NULL, b, n, t, &p), RIGCAL_STATUS_INVAL);
+    assert_int_equal(rigcal_identify(lab, 5, &res, NULL, n, t, &p), RIGCAL_STATUS_INVAL);
+    assert_int_equal(rigcal_identify(lab, 5, &res, b, n, NULL, &p), RIGCAL_STATUS_INVAL);
+    assert_int_equal(rigcal_identify(lab, 4, &res, b, n, t, &p), RIGCAL_STATUS_RANGE);
+    p.max_prediction_error = NAN;
+    assert_int_equal(rigcal_identify(lab, 5, &res, b, n, t, &p), RIGCAL_STATUS_INVAL);
+    p.max_prediction_error = 0.25;
+    /* no blobs, or only unusable ones */
+    assert_int_equal(rigcal_identify(lab, 5, &res, NULL, 0, t, &p), RIGCAL_STATUS_NOTFOUND);
+    assert_true(strncmp(res.reason, "not found", 9) == 0);
+    rigcal_blob_t junk[3];
+    memset(junk, 0, sizeof junk);
+    junk[0].axes[0] = NAN;
+    junk[1].axes[0] = -1;
+    junk[2].ellipse[0] = INFINITY;
+    assert_int_equal(rigcal_identify(lab, 5, &res, junk, 3, t, &p), RIGCAL_STATUS_NOTFOUND);
+    for (int k = 0; k < 5; k++)
+        assert_int_equal(lab[k], -1);
+    /* unusable blobs among good ones are ignored */
+    b[5] = junk[0];
+    b[6] = junk[1];
+    b[7] = junk[2];
+    assert_int_equal(rigcal_identify(lab, 5, &res, b, 8, t, &p), RIGCAL_STATUS_OK);
+    assert_true(res.complete);
+    /* the same blob twice: two candidates for every circle, never a double label */
+    rigcal_blob_t dup[10];
+    memcpy(dup, b, 5 * sizeof *b);
+    memcpy(dup + 5, b, 5 * sizeof *b);
+    rigcal_status_t st = rigcal_identify(lab, 5, &res, dup, 10, t, &p);
+    assert_int_equal(st, RIGCAL_STATUS_NOTFOUND);
+    rigcal_target_destroy(t);
+}
+
+/* Median time of identifying `spec` seen whole among `nclutter` clutter blobs. */
+static double time_identify(const char *spec, size_t nclutter, size_t reps, int *found)
+{
+    rigcal_target_t *target = NULL;
+    rigcal_target_error_t err;
+    assert_int_equal(rigcal_target_from_spec(&target, &err, spec), RIGCAL_STATUS_OK);
+    tgt_t t;
+    tgt_init(&t, target);
+    scene_t *s = malloc(sizeof *s);
+    int32_t *lab = malloc(t.n * sizeof *lab);
+    assert_non_null(s);
+    rng_t rng = {42};
+    view_t v;
+    int allin = 0;
+    double r_px = 12.0;
+    size_t nd = 0;
+    for (int tries = 0; tries < 200 && !allin; tries++) {
+        random_view(&v, &rng, &t, r_px, 0.0, 0.0, 0.5);
+        s->n = 0;
+        s->visible[0] = add_target(s, &rng, &t, &v, 0, 0.0, 0.1, &allin, NULL, &nd);
+        r_px *= 0.95;
+    }
+    assert_true(allin);
+    add_clutter(s, &rng, nclutter, v.w, v.h, NULL, 0);
+    shuffle(s, &rng);
+    double *ms = malloc(reps * sizeof *ms);
+    rigcal_identify_result_t res;
+    rigcal_identify_params_t p;
+    test_params(&p);
+    for (size_t q = 0; q < reps; q++) {
+        struct timespec a, b;
+        clock_gettime(CLOCK_MONOTONIC, &a);
+        rigcal_status_t st = rigcal_identify(lab, t.n, &res, s->blobs, s->n, target, &p);
+        clock_gettime(CLOCK_MONOTONIC, &b);
+        ms[q] = 1e3 * (double)(b.tv_sec - a.tv_sec) + 1e-6 * (double)(b.tv_nsec - a.tv_nsec);
+        *found = st == RIGCAL_STATUS_OK && res.complete;
+    }
+    for (size_t i = 1; i < reps; i++)
+        for (size_t j = i; j > 0 && ms[j - 1] > ms[j]; j--) {
+            double tmp = ms[j];
+            ms[j] = ms[j - 1];
+            ms[j - 1] = tmp;
+        }
+    double med = ms[reps / 2];
+    printf("  %s with %zu blobs (%zu clutter): median %.3f ms, %s\n", spec, s->n, nclutter, med,
+           *found ? "complete" : res.reason);
+    free(ms);
+    free(s);
+    free(lab);
+    rigcal_target_destroy(target);
+    return med;
+}
+
+#if defined(__SANITIZE_ADDRESS__)
+#define IDENT_TIMING_FACTOR 20.0
+#else
+#define IDENT_TIMING_FACTOR 1.0
+#endif
+
+static void test_identify_speed(void **state)
+{
+    (void)state;
+    int found = 0;
+    double a = time_identify("agrid:11x4:20:5", 100, 101, &found);
+    assert_true(found);
+    assert_true(a < 0.5 * IDENT_TIMING_FACTOR);
+    /* the time is what counts here: 1000 clutter blobs, some on the lattice's continuation, may
+     * make it refuse */
+    double b = time_identify("hex:24x28:12:4,dot=0:0:5.8,ring=23:27:2", 1000, 11, &found);
+    assert_true(b < 100.0 * IDENT_TIMING_FACTOR);
+    double c = time_identify("cumcm2008", 100, 21, &found);
+    assert_true(found);
+    assert_true(c < 5.0 * IDENT_TIMING_FACTOR);
+}
+
+int main(void)
+{
+    const struct CMUnitTest tests[] = {
+        cmocka_unit_test(test_identify_params_defaults),
+        cmocka_unit_test(test_identify_bad_input),
+        cmocka_unit_test(test_identify_cumcm2008_head_on),
+        cmocka_unit_test(test_identify_cumcm2008_mirror_rejected),
+        cmocka_unit_test(test_identify_cumcm2008_missing_circle_refused),
+        cmocka_unit_test(test_identify_symmetric_grid_reason),
+        cmocka_unit_test(test_identify_origin_dot_partial),
+        cmocka_unit_test(test_identify_speed),
+        cmocka_unit_test(test_identify_random_cumcm2008),
+        cmocka_unit_test(test_identify_random_asymmetric),
+        cmocka_unit_test(test_identify_random_origin_dot_grid),
+        cmocka_unit_test(test_identify_random_ring_marker_plate),
+        cmocka_unit_test(test_identify_random_hexagonal_markers),
+        cmocka_unit_test(test_identify_random_custom_rings),
+        cmocka_unit_test(test_identify_random_symmetric_refused),
+    };
+    return cmocka_run_group_tests(tests, NULL, NULL);
+}
