@@ -55,6 +55,7 @@ typedef struct {
     size_t nc;
     rigcal_target_info_t info;
     double max_err;
+    int convention; /* params->symmetric_convention */
     const rigcal_log_t *log;
     const iblob_t *b;
     size_t nb;
@@ -766,6 +767,7 @@ typedef struct {
     size_t nbest;  /* ... with the fewest cells off the target */
     size_t nnear;  /* ... with one more cell off the target than the best */
     iplace_t best;
+    iplace_t all[MAX_ROTS]; /* the first MAX_ROTS of the nbest best ones, in search order */
 } iplacement_t;
 
 /* Rates every placement (proper lattice rotation + translation) of the patch on the target. A
@@ -809,15 +811,16 @@ static void patch_place(iplacement_t *out, const ipatch_t *P, const ilat_t *L, c
                 if (!ok || soft * 2 > P->nl)
                     continue;
                 out->nvalid++;
+                iplace_t here = {r, tm, tn, soft};
                 if (soft < best) {
                     out->nnear = best != SIZE_MAX && best == soft + 1 ? out->nbest : 0;
                     out->nbest = 1;
                     best = soft;
-                    out->best.r = r;
-                    out->best.tm = tm;
-                    out->best.tn = tn;
-                    out->best.soft = soft;
+                    out->best = here;
+                    out->all[0] = here;
                 } else if (soft == best) {
+                    if (out->nbest < MAX_ROTS)
+                        out->all[out->nbest] = here;
                     out->nbest++;
                 } else if (soft == best + 1) {
                     out->nnear++;
@@ -902,6 +905,64 @@ static int nearest_mm(double **out, const ictx_t *x)
     return 0;
 }
 
+/* The labels a placement of the patch gives: circle -> blob, -1 for circles off the patch. */
+static void place_labels(int32_t *lb, const ipatch_t *P, const ilat_t *L, const ictx_t *x,
+                         const iplace_t *pl)
+{
+    for (size_t k = 0; k < x->nc; k++)
+        lb[k] = -1;
+    const int *R = L->rot[pl->r];
+    for (size_t k = 0; k < P->nl; k++) {
+        int m = R[0] * P->li[k] + R[1] * P->lj[k] + pl->tm;
+        int n = R[2] * P->li[k] + R[3] * P->lj[k] + pl->tn;
+        int ci = lat_circle(L, m, n);
+        if (ci >= 0)
+            lb[ci] =
+                P->cell[(size_t)(P->lj[k] + L->ext) * (size_t)P->side + (size_t)(P->li[k] + L->ext)]
+                    .blob;
+    }
+}
+
+/* Placements whose +x image directions are within this of the closest one to +u tie (detect.h). */
+#define CONVENTION_TIE (3.0 * M_PI / 180.0)
+
+/* The symmetric convention of detect.h: among the patch's equally good placements (each labelling
+ * every circle), the one whose target +x axis at the circles' centroid points closest to image
+ * +u, ties broken by +y closest to +v. Writes its labels into `lb` (`tmp`: nc scratch entries).
+ * Returns 0, or -1 when a placement gives no usable homography. */
+static int convention_pick(int32_t *lb, int32_t *tmp, const ipatch_t *P, const ilat_t *L,
+                           const ictx_t *x, const iplacement_t *pl)
+{
+    double cx = 0.0, cy = 0.0;
+    for (size_t k = 0; k < x->nc; k++) {
+        cx += x->circles[k].x;
+        cy += x->circles[k].y;
+    }
+    cx /= (double)x->nc;
+    cy /= (double)x->nc;
+    double ax[MAX_ROTS], ay[MAX_ROTS];
+    size_t np = pl->nbest;
+    for (size_t p = 0; p < np; p++) {
+        double h[9], jac[4];
+        place_labels(tmp, P, L, x, &pl->all[p]);
+        if (fit_result_homography(h, x, tmp) || ig_homography_jacobian(jac, h, cx, cy))
+            return -1;
+        ax[p] = fabs(atan2(jac[2], jac[0]));
+        ay[p] = fabs(atan2(jac[1], jac[3]));
+    }
+    size_t best = 0;
+    for (size_t p = 1; p < np; p++)
+        if (ax[p] < ax[best])
+            best = p;
+    double amin = ax[best];
+    for (size_t p = 0; p < np; p++)
+        if (p != best && ax[p] <= amin + CONVENTION_TIE &&
+            (ay[p] < ay[best] || (ay[p] == ay[best] && p < best)))
+            best = p;
+    place_labels(lb, P, L, x, &pl->all[best]);
+    return 0;
+}
+
 static rigcal_status_t identify_lattice(int32_t *out, rigcal_identify_result_t *res, ictx_t *x,
                                         ilat_t *L)
 {
@@ -920,9 +981,10 @@ static rigcal_status_t identify_lattice(int32_t *out, rigcal_identify_result_t *
     int *order = malloc((P.cap + 1) * sizeof *order);
     size_t *seeds = malloc((x->nb + 1) * sizeof *seeds);
     int32_t *lab[2] = {malloc(x->nc * sizeof(int32_t)), malloc(x->nc * sizeof(int32_t))};
+    int32_t *symlab = malloc(x->nc * sizeof(int32_t)), *tmp = malloc(x->nc * sizeof(int32_t));
     double *nn = NULL;
     if (!P.cell || !P.li || !P.lj || !P.qi || !P.qj || !claimed || !order || !seeds || !lab[0] ||
-        !lab[1])
+        !lab[1] || !symlab || !tmp)
         goto done;
     for (size_t q = 0; q < (size_t)P.side * (size_t)P.side; q++) {
         P.cell[q].blob = -1;
@@ -936,6 +998,7 @@ static rigcal_status_t identify_lattice(int32_t *out, rigcal_identify_result_t *
             seeds[ns++] = k;
 
     size_t nunique = 0, best_other = 0, best_nplace = 0, best_soft = 0;
+    size_t nsym = 0, sym_order = 0; /* patches labelled by the symmetric convention */
     int best_other_kind = 2;
     for (size_t s = 0; s < ns; s++) {
         size_t i = seeds[s];
@@ -966,22 +1029,28 @@ static rigcal_status_t identify_lattice(int32_t *out, rigcal_identify_result_t *
          * clutter blob (one cell off the target) could explain. A best placement with cells off
          * the target is refused too: in a mirror view the (wrong) best one is of that kind. */
         int unique = pl.nbest == 1 && pl.nnear == 0 && pl.best.soft == 0;
+        /* Symmetric: several placements, each with every cell on the target and the patch as
+         * large as the target, so each labels every circle; the patch's cells then map onto the
+         * circles one to one, class for class, under each, and the rotation between any two is a
+         * symmetry of the target's circle set with its kinds. Nothing one cell worse may compete
+         * (clutter on the continuation would make that a question of position). */
+        int symmetric = x->convention && pl.nbest >= 2 && pl.nbest <= MAX_ROTS && pl.nnear == 0 &&
+                        pl.best.soft == 0 && P.nl == x->nc;
         rigcal_log(x->log, RIGCAL_LOG_DEBUG,
                    "identify: lattice patch of %zu blobs: %zu placements, %zu best (%zu off the "
-                   "target), %zu one worse",
-                   P.nl, pl.nvalid, pl.nbest, pl.best.soft, pl.nnear);
-        if (unique && nunique < 2) {
-            int32_t *lb = lab[nunique];
-            for (size_t k = 0; k < x->nc; k++)
-                lb[k] = -1;
-            const int *R = L->rot[pl.best.r];
-            for (size_t k = 0; k < P.nl; k++) {
-                int m = R[0] * P.li[k] + R[1] * P.lj[k] + pl.best.tm;
-                int n = R[2] * P.li[k] + R[3] * P.lj[k] + pl.best.tn;
-                int ci = lat_circle(L, m, n);
-                if (ci >= 0)
-                    lb[ci] = pcell(&P, L, P.li[k], P.lj[k])->blob;
-            }
+                   "target), %zu one worse%s",
+                   P.nl, pl.nvalid, pl.nbest, pl.best.soft, pl.nnear,
+                   symmetric ? ": the target whole, up to its symmetry" : "");
+        /* a placement without a usable homography leaves the patch ambiguous, as without the
+         * convention */
+        if (symmetric && nsym == 0 && convention_pick(symlab, tmp, &P, L, x, &pl) != 0)
+            symmetric = 0;
+        if (symmetric) {
+            if (nsym == 0)
+                sym_order = pl.nbest;
+            nsym++;
+        } else if (unique && nunique < 2) {
+            place_labels(lab[nunique], &P, L, x, &pl.best);
             nunique++;
         } else if (unique) {
             nunique++;
@@ -996,6 +1065,24 @@ static rigcal_status_t identify_lattice(int32_t *out, rigcal_identify_result_t *
         patch_reset(&P, L, claimed, 0);
     }
 
+    if (nsym > 0 && (nsym > 1 || nunique > 0)) {
+        snprintf(res->reason, sizeof res->reason,
+                 "not found: %zu separate lattices each fit the target (two targets in view?)",
+                 nsym + nunique);
+        st = RIGCAL_STATUS_NOTFOUND;
+        goto done;
+    }
+    if (nsym == 1) {
+        for (size_t k = 0; k < x->nc; k++)
+            out[k] = symlab[k];
+        res->n_identified = x->nc;
+        res->complete = 1;
+        res->orientation_by_convention = 1;
+        res->symmetry_order = (int32_t)sym_order;
+        fit_result_homography(res->homography, x, out);
+        st = RIGCAL_STATUS_OK;
+        goto done;
+    }
     if (nunique >= 2) {
         int merged = 0;
         if (nunique == 2) {
@@ -1027,6 +1114,7 @@ static rigcal_status_t identify_lattice(int32_t *out, rigcal_identify_result_t *
         }
         res->n_identified = n;
         res->complete = n == x->nc;
+        res->symmetry_order = 1;
         fit_result_homography(res->homography, x, out);
         if (!res->complete)
             snprintf(res->reason, sizeof res->reason,
@@ -1074,6 +1162,8 @@ done:
     free(seeds);
     free(lab[0]);
     free(lab[1]);
+    free(symlab);
+    free(tmp);
     free(nn);
     return st;
 }
@@ -1451,6 +1541,7 @@ static rigcal_status_t identify_points(int32_t *out, rigcal_identify_result_t *r
         }
         res->n_identified = n;
         res->complete = n == nc;
+        res->symmetry_order = 1;
         fit_result_homography(res->homography, x, out);
         if (!res->complete)
             snprintf(res->reason, sizeof res->reason,
@@ -1476,6 +1567,7 @@ void rigcal_identify_params_init(rigcal_identify_params_t *params)
         return;
     memset(params, 0, sizeof *params);
     params->max_prediction_error = 0.25;
+    params->symmetric_convention = 1;
 }
 
 rigcal_status_t rigcal_identify(int32_t *blob_of_circle, size_t capacity,
@@ -1511,6 +1603,7 @@ rigcal_status_t rigcal_identify(int32_t *blob_of_circle, size_t capacity,
     for (size_t k = 0; k < x.nc; k++)
         blob_of_circle[k] = -1;
     x.max_err = params->max_prediction_error;
+    x.convention = params->symmetric_convention != 0;
     x.log = &params->log;
     x.sign = x.info.front_z > 0 ? -1 : 1;
     x.nb = n_blobs;
@@ -1563,6 +1656,8 @@ rigcal_status_t rigcal_identify(int32_t *blob_of_circle, size_t capacity,
             blob_of_circle[k] = -1;
         result->n_identified = 0;
         result->complete = 0;
+        result->orientation_by_convention = 0;
+        result->symmetry_order = 0;
         memset(result->homography, 0, sizeof result->homography);
     }
     rigcal_log(x.log, RIGCAL_LOG_DEBUG, "identify: %s, %zu of %zu circles (%s)",

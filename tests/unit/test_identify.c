@@ -212,6 +212,8 @@ typedef struct {
     double tilt, r_px; /* of the scene's pose, for failure reports */
 } scene_t;
 
+#define MAX_SYM 12
+
 typedef struct {
     const rigcal_circle_t *c;
     size_t n;
@@ -219,7 +221,61 @@ typedef struct {
     double cxy[2]; /* centre of the circle set, mm */
     double extent; /* largest distance from the centre, mm */
     double r_reg;
+    /* The target's rotation symmetries, found here independently of the library: rotations by
+     * sym_angle[g] about the centroid of the circle centres `ctr` that map every circle onto one of
+     * the same kind, radius and hole; sym[g][k] is the circle that circle k lands on. g = 0 is
+     * the identity; nsym is the order of the symmetry group. */
+    double ctr[2];
+    size_t nsym;
+    double sym_angle[MAX_SYM];
+    int32_t *sym[MAX_SYM];
 } tgt_t;
+
+static int same_kind(const rigcal_circle_t *a, const rigcal_circle_t *b)
+{
+    return a->kind == b->kind && fabs(a->radius - b->radius) <= 1e-9 * a->radius &&
+           fabs(a->inner_radius - b->inner_radius) <= 1e-9 * a->radius;
+}
+
+static void tgt_symmetries(tgt_t *t)
+{
+    t->ctr[0] = t->ctr[1] = 0.0;
+    for (size_t k = 0; k < t->n; k++) {
+        t->ctr[0] += t->c[k].x / (double)t->n;
+        t->ctr[1] += t->c[k].y / (double)t->n;
+    }
+    t->nsym = 0;
+    for (int q = 0; q < MAX_SYM; q++) {
+        double a = q * M_PI / 6.0, ca = cos(a), sa = sin(a);
+        int32_t *perm = malloc(t->n * sizeof *perm);
+        assert_non_null(perm);
+        int ok = 1;
+        for (size_t k = 0; k < t->n && ok; k++) {
+            double dx = t->c[k].x - t->ctr[0], dy = t->c[k].y - t->ctr[1];
+            double px = t->ctr[0] + ca * dx - sa * dy, py = t->ctr[1] + sa * dx + ca * dy;
+            perm[k] = -1;
+            for (size_t j = 0; j < t->n; j++)
+                if (hypot(t->c[j].x - px, t->c[j].y - py) < 1e-6 * t->extent &&
+                    same_kind(&t->c[j], &t->c[k]))
+                    perm[k] = (int32_t)j;
+            ok = perm[k] >= 0;
+        }
+        if (!ok) {
+            free(perm);
+            continue;
+        }
+        t->sym_angle[t->nsym] = a;
+        t->sym[t->nsym++] = perm;
+    }
+    assert_true(t->nsym >= 1 && t->sym_angle[0] == 0.0);
+}
+
+static void tgt_free(tgt_t *t)
+{
+    for (size_t g = 0; g < t->nsym; g++)
+        free(t->sym[g]);
+    t->nsym = 0;
+}
 
 static void tgt_init(tgt_t *t, const rigcal_target_t *target)
 {
@@ -236,6 +292,7 @@ static void tgt_init(tgt_t *t, const rigcal_target_t *target)
     t->cxy[1] = 0.5 * (y0 + y1);
     t->extent = 0.5 * hypot(x1 - x0, y1 - y0);
     t->r_reg = t->info.radius > 0 ? t->info.radius : t->c[0].radius;
+    tgt_symmetries(t);
 }
 
 /* A random pose: in-plane rotation, tilt up to 70 degrees about a random in-plane axis, distance
@@ -381,6 +438,10 @@ static int make_scene(scene_t *s, rng_t *rng, const tgt_t *t, int sc)
     double dropped[256][4];
     size_t ndropped = 0;
     view_t v;
+    /* the two-target offset below is taken from v.f before random_view draws it: start from a
+     * fixed value, not from whatever the stack held (scenes must not depend on the library) */
+    memset(&v, 0, sizeof v);
+    v.f = 1450.0;
     int allin = 0;
     if (sc == SC_TWO) {
         /* two copies side by side, each at half the image */
@@ -448,37 +509,106 @@ static int make_scene(scene_t *s, rng_t *rng, const tgt_t *t, int sc)
 
 typedef struct {
     size_t scenes, complete, any, circles_visible, circles_labelled, mislabels;
+    size_t by_convention; /* identifications flagged orientation_by_convention */
+    size_t rule_bad;      /* ... whose choice breaks the documented convention */
 } stats_t;
 
-/* Counts mislabels of one identification: a circle given a blob that is not its projection (for
- * two targets: labels must all come from one instance). */
-static size_t score(stats_t *st, const scene_t *s, const int32_t *lab, size_t nc, int sc,
-                    int chiral)
+/* The angles (radians, [0, pi]) between the image of the target's +x axis and +u, and of +y and
+ * +v, at `p` (mm) under `h` (row-major) turned first by `a` about `p`: the convention's keys
+ * for the labelling that differs from `h`'s by the target symmetry of angle `a`. */
+static void axis_angles(double *ax, double *ay, const double h[9], const double p[2], double a)
 {
-    size_t bad = 0, n = 0;
+    double w = h[6] * p[0] + h[7] * p[1] + h[8];
+    double u = (h[0] * p[0] + h[1] * p[1] + h[2]) / w, v = (h[3] * p[0] + h[4] * p[1] + h[5]) / w;
+    double j[4] = {(h[0] - h[6] * u) / w, (h[1] - h[7] * u) / w, (h[3] - h[6] * v) / w,
+                   (h[4] - h[7] * v) / w};
+    double ca = cos(a), sa = sin(a);
+    double xd[2] = {j[0] * ca + j[1] * sa, j[2] * ca + j[3] * sa};
+    double yd[2] = {-j[0] * sa + j[1] * ca, -j[2] * sa + j[3] * ca};
+    *ax = fabs(atan2(xd[1], xd[0]));
+    *ay = fabs(atan2(yd[0], yd[1]));
+}
+
+/* Whether a labelling by convention follows detect.h's rule: no symmetric alternative has its +x
+ * closer to +u by more than the 3 degree tie, and none within the tie has +y closer to +v. */
+static int convention_followed(const tgt_t *t, const double h[9])
+{
+    const double tie = 3.0 * M_PI / 180.0, eps = 1e-6;
+    double ax0, ay0, amin = INFINITY;
+    axis_angles(&ax0, &ay0, h, t->ctr, 0.0);
+    for (size_t g = 0; g < t->nsym; g++) {
+        double ax, ay;
+        axis_angles(&ax, &ay, h, t->ctr, t->sym_angle[g]);
+        amin = fmin(amin, ax);
+    }
+    if (ax0 > amin + tie + eps)
+        return 0;
+    for (size_t g = 1; g < t->nsym; g++) {
+        double ax, ay;
+        axis_angles(&ax, &ay, h, t->ctr, t->sym_angle[g]);
+        if (ax < amin + tie - eps && ay < ay0 - eps)
+            return 0;
+    }
+    return 1;
+}
+
+/* Counts mislabels of one identification: a circle given a blob that is not its projection (for
+ * two targets: labels must all come from one instance). A labelling by convention is correct
+ * only for a symmetric target, complete, with the target's symmetry order, and when one symmetry
+ * g of the target maps every circle k onto the circle whose blob it was given (the same g for
+ * all); otherwise all its labels count as mislabels. */
+static size_t score(stats_t *st, const scene_t *s, const int32_t *lab,
+                    const rigcal_identify_result_t *res, const tgt_t *t, int sc, int chiral)
+{
+    size_t bad = 0, n = 0, nc = t->n;
     int inst = -1;
-    for (size_t k = 0; k < nc; k++) {
-        if (lab[k] < 0)
-            continue;
-        n++;
-        if (lab[k] >= (int32_t)s->n) {
-            bad++;
-            continue;
+    if (res->orientation_by_convention) {
+        st->by_convention++;
+        for (size_t k = 0; k < nc; k++)
+            n += lab[k] >= 0;
+        int ok = t->nsym >= 2 && res->complete && n == nc &&
+                 res->symmetry_order == (int32_t)t->nsym && !(sc == SC_MIRROR && chiral);
+        int match = 0;
+        for (size_t g = 0; g < t->nsym && ok && !match; g++) {
+            match = 1;
+            for (size_t k = 0; k < nc && match; k++) {
+                int32_t b = lab[k];
+                match = b >= 0 && b < (int32_t)s->n && s->owner[b] >= 0 &&
+                        s->circle[b] == t->sym[g][k] && (inst < 0 || s->owner[b] == inst);
+                if (match)
+                    inst = s->owner[b];
+            }
+            if (!match)
+                inst = -1;
         }
-        int32_t o = s->owner[lab[k]];
-        if (sc == SC_MIRROR && chiral) {
-            bad++;
-            continue;
-        }
-        if (o < 0 || s->circle[lab[k]] != (int32_t)k) {
-            if (!(sc == SC_MIRROR && o >= 0))
+        if (!ok || !match)
+            bad = n;
+        else if (!convention_followed(t, res->homography))
+            st->rule_bad++;
+    } else {
+        for (size_t k = 0; k < nc; k++) {
+            if (lab[k] < 0)
+                continue;
+            n++;
+            if (lab[k] >= (int32_t)s->n) {
                 bad++;
-            continue;
+                continue;
+            }
+            int32_t o = s->owner[lab[k]];
+            if (sc == SC_MIRROR && chiral) {
+                bad++;
+                continue;
+            }
+            if (o < 0 || s->circle[lab[k]] != (int32_t)k) {
+                if (!(sc == SC_MIRROR && o >= 0))
+                    bad++;
+                continue;
+            }
+            if (inst < 0)
+                inst = o;
+            else if (o != inst)
+                bad++;
         }
-        if (inst < 0)
-            inst = o;
-        else if (o != inst)
-            bad++;
     }
     st->scenes++;
     st->any += n > 0;
@@ -494,14 +624,17 @@ typedef struct {
     const char *text; /* target file text instead of a spec */
     int chiral;       /* no reflection maps the target onto itself: mirror views must fail */
     int expect_full;  /* full views should be identified (else: refused by symmetry) */
+    int convention;   /* params.symmetric_convention */
 } tcase_t;
 
 static rigcal_target_t *make_target(const tcase_t *tc)
 {
     rigcal_target_t *t = NULL;
     rigcal_target_error_t err;
+    char spec[128]; /* the case's spec up to its first space (the rest names the case) */
+    snprintf(spec, sizeof spec, "%.*s", (int)strcspn(tc->spec, " "), tc->spec);
     rigcal_status_t st = tc->text ? rigcal_target_parse(&t, &err, tc->text, strlen(tc->text))
-                                  : rigcal_target_from_spec(&t, &err, tc->spec);
+                                  : rigcal_target_from_spec(&t, &err, spec);
     if (st != RIGCAL_STATUS_OK)
         fprintf(stderr, "target %s: %s (%s)\n", tc->spec, rigcal_strerror(st), err.message);
     assert_int_equal(st, RIGCAL_STATUS_OK);
@@ -540,7 +673,8 @@ static void run_random(const tcase_t *tc, uint64_t seed, size_t per_class)
     memset(st, 0, sizeof st);
     rigcal_identify_params_t p;
     test_params(&p);
-    size_t total_bad = 0;
+    p.symmetric_convention = tc->convention;
+    size_t total_bad = 0, rule_bad = 0;
     double t_total = 0.0;
     size_t calls = 0;
     for (int sc = 0; sc < SC_COUNT; sc++) {
@@ -567,7 +701,12 @@ static void run_random(const tcase_t *tc, uint64_t seed, size_t per_class)
                 assert_true(res.complete ? res.reason[0] == '\0'
                                          : strncmp(res.reason, "partial", 7) == 0);
             }
-            size_t bad = score(&st[sc], s, lab, t.n, sc, tc->chiral);
+            if (res.orientation_by_convention)
+                assert_true(r == RIGCAL_STATUS_OK && res.complete && tc->convention);
+            else
+                assert_true(r == RIGCAL_STATUS_OK ? res.symmetry_order == 1
+                                                  : res.symmetry_order == 0);
+            size_t bad = score(&st[sc], s, lab, &res, &t, sc, tc->chiral);
             if (getenv("RIGCAL_TEST_LOG") && sc <= SC_CLUTTER && !res.complete)
                 fprintf(stderr, "  missed %s %s scene %zu (tilt %.0f deg, r %.1f px): %s\n",
                         tc->spec, sc_name[sc], q, s->tilt * 180 / M_PI, s->r_px, res.reason);
@@ -591,6 +730,9 @@ static void run_random(const tcase_t *tc, uint64_t seed, size_t per_class)
         printf(" | %s: %zu scenes, %.1f%% complete, %.1f%% labelled, %zu bad", sc_name[sc],
                st[sc].scenes, 100.0 * (double)st[sc].complete / (double)st[sc].scenes,
                100.0 * (double)st[sc].any / (double)st[sc].scenes, st[sc].mislabels);
+        if (st[sc].by_convention)
+            printf(" (%zu by convention)", st[sc].by_convention);
+        rule_bad += st[sc].rule_bad;
     }
     printf(" | %.3f ms/call\n", calls ? 1e3 * t_total / (double)calls : 0.0);
     if (tc->expect_full)
@@ -598,6 +740,14 @@ static void run_random(const tcase_t *tc, uint64_t seed, size_t per_class)
     else
         assert_int_equal(st[SC_FULL].any, 0);
     assert_int_equal(total_bad, 0);
+    assert_int_equal(rule_bad, 0);
+    /* the convention is for symmetric targets only, and it is used whenever they are found */
+    if (t.nsym < 2 || !tc->convention)
+        for (int sc = 0; sc < SC_COUNT; sc++)
+            assert_int_equal(st[sc].by_convention, 0);
+    else
+        assert_int_equal(st[SC_FULL].by_convention, st[SC_FULL].complete);
+    tgt_free(&t);
     free(s);
     free(lab);
     rigcal_target_destroy(target);
@@ -619,14 +769,18 @@ static const char custom_text[] = "name custom-rings\n"
                                   "circle 11 60 55 6\n";
 
 static const tcase_t cases[] = {
-    {"cumcm2008", NULL, 1, 1},
-    {"agrid:11x4:20:5", NULL, 0, 1},
-    {"grid:10x10:20:5,dot=0:0:10", NULL, 0, 1},
-    {"grid:10x12:3.5:0.9,ring=2:2:0.45:1.2,ring=2:8:0.45:1.2,ring=6:2:0.45:1.2", NULL, 1, 1},
-    {"hex:8x11:12:4,dot=0:0:5.8,ring=7:9:2", NULL, 1, 1},
-    {"custom-rings", custom_text, 1, 1},
-    {"grid:7x7:20:6", NULL, 0, 0},
-    {"grid:6x9:20:6", NULL, 0, 0},
+    {"cumcm2008", NULL, 1, 1, 1},
+    {"agrid:11x4:20:5", NULL, 0, 1, 1},
+    {"grid:10x10:20:5,dot=0:0:10", NULL, 0, 1, 1},
+    {"grid:10x12:3.5:0.9,ring=2:2:0.45:1.2,ring=2:8:0.45:1.2,ring=6:2:0.45:1.2", NULL, 1, 1, 1},
+    {"hex:8x11:12:4,dot=0:0:5.8,ring=7:9:2", NULL, 1, 1, 1},
+    {"custom-rings", custom_text, 1, 1, 1},
+    {"grid:7x7:20:6 (convention off)", NULL, 0, 0, 0},
+    {"grid:6x9:20:6 (convention off)", NULL, 0, 0, 0},
+    {"grid:7x7:20:6", NULL, 0, 1, 1},
+    {"grid:10x8:25:7.5", NULL, 0, 1, 1},
+    {"hex:9x11:12:4", NULL, 0, 1, 1},
+    {"grid:10x10:20:5,dot=0:0:8,dot=9:9:8", NULL, 0, 1, 1},
 };
 
 static void test_identify_random_cumcm2008(void **state)
@@ -672,6 +826,17 @@ static void test_identify_random_symmetric_refused(void **state)
     run_random(&cases[7], IDENT_SEED_BASE + 8, IDENT_SCENES_PER_CLASS / 2);
 }
 
+/* Symmetric targets seen whole in random in-plane rotations: found by convention, every labelling
+ * the truth or a symmetry image of it, chosen by the documented rule. */
+static void test_identify_random_symmetric_convention(void **state)
+{
+    (void)state;
+    run_random(&cases[8], IDENT_SEED_BASE + 9, IDENT_SCENES_PER_CLASS);
+    run_random(&cases[9], IDENT_SEED_BASE + 10, IDENT_SCENES_PER_CLASS);
+    run_random(&cases[10], IDENT_SEED_BASE + 11, IDENT_SCENES_PER_CLASS / 2);
+    run_random(&cases[11], IDENT_SEED_BASE + 12, IDENT_SCENES_PER_CLASS / 2);
+}
+
 /* ---- Exact cases and bad input ------------------------------------------------------------- */
 
 /* Blobs of every circle of `target` seen head-on from the print side at `scale` px/mm. */
@@ -701,6 +866,7 @@ static void test_identify_params_defaults(void **state)
     rigcal_identify_params_init(&p);
     assert_null(p.log.fn);
     assert_true(p.max_prediction_error == 0.25);
+    assert_int_equal(p.symmetric_convention, 1);
     rigcal_identify_params_init(NULL);
 }
 
@@ -766,6 +932,19 @@ static void test_identify_cumcm2008_missing_circle_refused(void **state)
     rigcal_target_destroy(t);
 }
 
+/* Turns the blobs by `quarter_turns` * 90 degrees about image point (600, 450). */
+static void turn_blobs(rigcal_blob_t *b, size_t n, int quarter_turns)
+{
+    for (int q = 0; q < quarter_turns; q++)
+        for (size_t k = 0; k < n; k++) {
+            double du = b[k].ellipse[0] - 600, dv = b[k].ellipse[1] - 450;
+            /* +u -> +v: (du, dv) -> (-dv, du) */
+            b[k].ellipse[0] = 600 - dv;
+            b[k].ellipse[1] = 450 + du;
+            b[k].angle = fmod(b[k].angle + 0.5 * M_PI, M_PI);
+        }
+}
+
 static void test_identify_symmetric_grid_reason(void **state)
 {
     (void)state;
@@ -776,9 +955,63 @@ static void test_identify_symmetric_grid_reason(void **state)
     size_t n = head_on(b, t, 2.0, 0);
     int32_t lab[54];
     rigcal_identify_result_t res;
-    assert_int_equal(rigcal_identify(lab, 54, &res, b, n, t, NULL), RIGCAL_STATUS_NOTFOUND);
+    rigcal_identify_params_t p;
+    rigcal_identify_params_init(&p);
+    p.symmetric_convention = 0;
+    assert_int_equal(rigcal_identify(lab, 54, &res, b, n, t, &p), RIGCAL_STATUS_NOTFOUND);
     assert_string_equal(res.reason,
                         "not found: orientation ambiguous (grid has 180° symmetry and no marker)");
+    assert_int_equal(res.orientation_by_convention, 0);
+    assert_int_equal(res.symmetry_order, 0);
+    rigcal_target_destroy(t);
+}
+
+/* The convention on exact views: head-on (target +x along image +u) it gives the true labels;
+ * the same view turned by 180 degrees gives the labels of the target turned by 180 degrees
+ * (circle k <- the blob of circle n - 1 - k for a plain grid); a square grid turned by 90
+ * degrees gives those of its 90 degree turn; a partial view is still refused. */
+static void test_identify_symmetric_grid_convention(void **state)
+{
+    (void)state;
+    rigcal_target_t *t = NULL;
+    assert_int_equal(rigcal_target_create_grid(&t, RIGCAL_TARGET_GRID, 6, 9, 20, 6),
+                     RIGCAL_STATUS_OK);
+    rigcal_blob_t b[54];
+    size_t n = head_on(b, t, 2.0, 0);
+    int32_t lab[54];
+    rigcal_identify_result_t res;
+    assert_int_equal(rigcal_identify(lab, 54, &res, b, n, t, NULL), RIGCAL_STATUS_OK);
+    assert_true(res.complete);
+    assert_int_equal(res.orientation_by_convention, 1);
+    assert_int_equal(res.symmetry_order, 2);
+    assert_string_equal(res.reason, "");
+    for (int32_t k = 0; k < 54; k++)
+        assert_int_equal(lab[k], k);
+    turn_blobs(b, n, 2);
+    assert_int_equal(rigcal_identify(lab, 54, &res, b, n, t, NULL), RIGCAL_STATUS_OK);
+    assert_int_equal(res.orientation_by_convention, 1);
+    for (int32_t k = 0; k < 54; k++)
+        assert_int_equal(lab[k], 53 - k);
+    /* one circle missing: a partial view, where the ambiguity is one of position */
+    assert_int_equal(rigcal_identify(lab, 54, &res, b, n - 1, t, NULL), RIGCAL_STATUS_NOTFOUND);
+    assert_int_equal(res.orientation_by_convention, 0);
+    for (int k = 0; k < 54; k++)
+        assert_int_equal(lab[k], -1);
+    rigcal_target_destroy(t);
+
+    assert_int_equal(rigcal_target_create_grid(&t, RIGCAL_TARGET_GRID, 7, 7, 20, 6),
+                     RIGCAL_STATUS_OK);
+    rigcal_blob_t c[49];
+    n = head_on(c, t, 2.0, 0);
+    /* turned by 90 degrees (+u -> +v), the target's +y axis points to -u and its -y axis, the
+     * +x of the placement turned by 270 degrees, to +u: circle (r, c) <- blob (6 - c, r) */
+    turn_blobs(c, n, 1);
+    assert_int_equal(rigcal_identify(lab, 49, &res, c, n, t, NULL), RIGCAL_STATUS_OK);
+    assert_int_equal(res.orientation_by_convention, 1);
+    assert_int_equal(res.symmetry_order, 4);
+    for (int32_t r = 0; r < 7; r++)
+        for (int32_t q = 0; q < 7; q++)
+            assert_int_equal(lab[r * 7 + q], (6 - q) * 7 + r);
     rigcal_target_destroy(t);
 }
 
@@ -949,6 +1182,7 @@ int main(void)
         cmocka_unit_test(test_identify_cumcm2008_mirror_rejected),
         cmocka_unit_test(test_identify_cumcm2008_missing_circle_refused),
         cmocka_unit_test(test_identify_symmetric_grid_reason),
+        cmocka_unit_test(test_identify_symmetric_grid_convention),
         cmocka_unit_test(test_identify_origin_dot_partial),
         cmocka_unit_test(test_identify_speed),
         cmocka_unit_test(test_identify_random_cumcm2008),
@@ -958,6 +1192,7 @@ int main(void)
         cmocka_unit_test(test_identify_random_hexagonal_markers),
         cmocka_unit_test(test_identify_random_custom_rings),
         cmocka_unit_test(test_identify_random_symmetric_refused),
+        cmocka_unit_test(test_identify_random_symmetric_convention),
     };
     return cmocka_run_group_tests(tests, NULL, NULL);
 }
