@@ -1,0 +1,21 @@
+# SPDX-License-Identifier: MIT
+# The real-kernel capture test: vm_capture runs inside a QEMU VM with Debian's kernel and vivid.
+# The program must be static (a bare busybox initramfs has no libc); sanitizers cannot be.
+if(RIGCAL_SANITIZE OR NOT RIGCAL_CAPTURE_V4L2 OR NOT CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64")
+  return()
+endif()
+add_executable(vm_capture vm_capture.c)
+rigcal_target_defaults(vm_capture)
+# The archives themselves, not the targets: rigcal's shared NLopt dependency would come along
+# and cannot be linked statically. The capture code needs only rigcal's C objects (status,
+# image), which the linker alone pulls from the archive.
+target_include_directories(vm_capture PRIVATE $<TARGET_PROPERTY:rigcal_capture,INCLUDE_DIRECTORIES>
+                                              $<TARGET_PROPERTY:rigcal,INTERFACE_INCLUDE_DIRECTORIES>)
+target_link_libraries(vm_capture PRIVATE $<TARGET_FILE:rigcal_capture> $<TARGET_FILE:rigcal>)
+add_dependencies(vm_capture rigcal_capture rigcal)
+target_link_options(vm_capture PRIVATE -static)
+set_target_properties(vm_capture PROPERTIES LINKER_LANGUAGE C)
+add_test(NAME vm_capture
+         COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/run-vm-tests.sh $<TARGET_FILE:vm_capture>
+                 ${CMAKE_CURRENT_BINARY_DIR}/cache)
+set_tests_properties(vm_capture PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 900 LABELS "vm")
