@@ -8,7 +8,8 @@ function(rigcal_target_defaults target)
     $<$<COMPILE_LANGUAGE:C>:-Wall -Wextra -Wshadow -Wconversion -Wno-sign-conversion
                             -Wstrict-prototypes -Wmissing-prototypes>
     $<$<COMPILE_LANGUAGE:CXX>:-Wall -Wextra -Wshadow>)
-  target_compile_definitions(${target} PRIVATE _GNU_SOURCE)
+  # 64-bit file offsets on 32-bit targets too: readdir and stat must not fail with EOVERFLOW.
+  target_compile_definitions(${target} PRIVATE _GNU_SOURCE _FILE_OFFSET_BITS=64)
   if(RIGCAL_SANITIZE)
     target_compile_options(${target} PRIVATE -fsanitize=address,undefined -fno-omit-frame-pointer
                                              -fno-sanitize-recover=undefined)
