@@ -1,1 +1,1182 @@
 /* SPDX-License-Identifier: MIT */
+/* Detection pipeline: local threshold, run-length components, blob filters, orchestration. */
+#include "rigcal/detect.h"
+
+#include <float.h>
+#include <limits.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include "detect_internal.h"
+
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#elif defined(__ARM_NEON)
+#include <arm_neon.h>
+#endif
+
+/* Threshold tiles are 8x8 so one tile row is one byte of the row bit mask. */
+#define TILE 8
+#define MAX_EDGE_POINTS 4096
+
+typedef struct {
+    int32_t x0, x1, y; /* pixels x0 .. x1-1 of row y */
+    int32_t parent;
+} fg_run_t;
+
+typedef struct {
+    int32_t x0, x1, y;
+    int32_t parent;
+    int32_t left, right; /* fg runs beside it in its row, -1 at the image border */
+} bg_run_t;
+
+/* Sums over a component's pixels. */
+typedef struct {
+    double n, sx, sy, sxx, sxy, syy;
+    int32_t bbox[4];
+    int32_t owner; /* bg: the one fg component around it, -1 none yet, -2 several/border */
+    int32_t n_holes;
+    int32_t best_hole; /* bg component index of the largest hole, -1 */
+} sums_t;
+
+struct rigcal_detector {
+    rigcal_detect_params_t params;
+    const rigcal_target_t *target;
+    int32_t light; /* polarity from params or target */
+    /* Threshold workspace: per tile. */
+    int32_t *tmin, *tmax, *thr, *tdist;
+    size_t tmin_cap, tmax_cap, thr_cap, tdist_cap;
+    uint8_t *colbuf; /* column min/max of one tile row */
+    size_t colbuf_cap;
+    uint8_t *bits; /* one row's foreground bits, one byte per tile column */
+    size_t bits_cap;
+    fg_run_t *fg;
+    size_t fg_cap;
+    bg_run_t *bg;
+    size_t bg_cap;
+    int32_t *fg_label, *bg_label;
+    size_t fg_label_cap, bg_label_cap;
+    sums_t *fg_sums, *bg_sums;
+    size_t fg_sums_cap, bg_sums_cap;
+    rigcal_component_t *comps;
+    size_t comps_cap;
+    size_t n_comps;
+    rigcal_blob_t *blobs;
+    size_t blobs_cap;
+    size_t n_blobs;
+    int32_t *blob_comp; /* component of each blob */
+    size_t blob_comp_cap;
+    double edges[2 * MAX_EDGE_POINTS];
+    float profiles[MAX_EDGE_POINTS * EDGE_MAX_SAMPLES];
+    int32_t *blob_of_circle;
+    double *centres, *targets, *conics, *ncentres;
+    int32_t *which;
+    size_t circles_cap;
+    int32_t gw, gh; /* tile grid of the last threshold */
+};
+
+static double now_ms(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec * 1e3 + (double)ts.tv_nsec * 1e-6;
+}
+
+/* Grows `*p` to hold `need` elements of `size` bytes (doubling), keeping its contents. */
+static int reserve(void **p, size_t *cap, size_t need, size_t size)
+{
+    if (need <= *cap)
+        return 1;
+    size_t n = *cap ? *cap : 64;
+    while (n < need) {
+        if (n > SIZE_MAX / 2 / size)
+            return 0;
+        n *= 2;
+    }
+    void *q = realloc(*p, n * size);
+    if (!q)
+        return 0;
+    *p = q;
+    *cap = n;
+    return 1;
+}
+#define RESERVE(d, field, capfield, need)                                                          \
+    reserve((void **)&(d)->field, &(d)->capfield, (need), sizeof *(d)->field)
+
+void rigcal_detect_params_init(rigcal_detect_params_t *p)
+{
+    if (!p)
+        return;
+    memset(p, 0, sizeof *p);
+    p->light_blobs = -1;
+    p->min_contrast = 30;
+    p->min_radius_px = 3;
+    p->max_radius_px = 250;
+    p->min_axis_ratio = 0.2;
+    p->min_fill = 0.85;
+    p->max_residual_px = 0.3;
+    p->border_margin_px = 2;
+    p->max_blobs = 4096;
+    p->centre_tolerance_px = 1e-6;
+    p->centre_max_iterations = 10;
+    p->true_centre = 1;
+    rigcal_identify_params_init(&p->identify);
+}
+
+static int params_ok(const rigcal_detect_params_t *p)
+{
+    return p->light_blobs >= -1 && p->light_blobs <= 1 && isfinite(p->min_contrast) &&
+           p->min_contrast >= 0 && p->min_radius_px > 0 && p->max_radius_px >= p->min_radius_px &&
+           isfinite(p->max_radius_px) && p->min_axis_ratio > 0 && p->min_axis_ratio <= 1 &&
+           p->min_fill > 0 && p->min_fill <= 1 && p->max_residual_px > 0 &&
+           isfinite(p->max_residual_px) && p->border_margin_px >= 0 &&
+           isfinite(p->border_margin_px) && p->max_blobs > 0 && p->centre_tolerance_px >= 0 &&
+           isfinite(p->centre_tolerance_px) && p->centre_max_iterations >= 0;
+}
+
+rigcal_status_t rigcal_detector_create(rigcal_detector_t **out, const rigcal_target_t *target,
+                                       const rigcal_detect_params_t *params)
+{
+    if (!out)
+        return RIGCAL_STATUS_INVAL;
+    *out = NULL;
+    if (!target)
+        return RIGCAL_STATUS_INVAL;
+    rigcal_detect_params_t p;
+    if (params)
+        p = *params;
+    else
+        rigcal_detect_params_init(&p);
+    if (!params_ok(&p))
+        return RIGCAL_STATUS_INVAL;
+    rigcal_target_info_t info;
+    rigcal_status_t st = rigcal_target_get_info(&info, target);
+    if (st != RIGCAL_STATUS_OK)
+        return st;
+    size_t n_circles = 0;
+    rigcal_target_circles(target, &n_circles);
+    if (n_circles == 0)
+        return RIGCAL_STATUS_INVAL;
+    rigcal_detector_t *d = calloc(1, sizeof *d);
+    if (!d)
+        return RIGCAL_STATUS_NOMEM;
+    d->params = p;
+    d->target = target;
+    d->light = p.light_blobs >= 0 ? p.light_blobs : (info.light_on_dark != 0);
+    d->circles_cap = n_circles;
+    d->blob_of_circle = malloc(n_circles * sizeof *d->blob_of_circle);
+    d->which = malloc(n_circles * sizeof *d->which);
+    d->centres = malloc(2 * n_circles * sizeof *d->centres);
+    d->ncentres = malloc(2 * n_circles * sizeof *d->ncentres);
+    d->targets = malloc(2 * n_circles * sizeof *d->targets);
+    d->conics = malloc(6 * n_circles * sizeof *d->conics);
+    if (!d->blob_of_circle || !d->which || !d->centres || !d->ncentres || !d->targets ||
+        !d->conics) {
+        rigcal_detector_destroy(d);
+        return RIGCAL_STATUS_NOMEM;
+    }
+    *out = d;
+    return RIGCAL_STATUS_OK;
+}
+
+void rigcal_detector_destroy(rigcal_detector_t *d)
+{
+    if (!d)
+        return;
+    free(d->tmin);
+    free(d->tmax);
+    free(d->thr);
+    free(d->tdist);
+    free(d->bits);
+    free(d->colbuf);
+    free(d->fg);
+    free(d->bg);
+    free(d->fg_label);
+    free(d->bg_label);
+    free(d->fg_sums);
+    free(d->bg_sums);
+    free(d->comps);
+    free(d->blobs);
+    free(d->blob_comp);
+    free(d->blob_of_circle);
+    free(d->which);
+    free(d->centres);
+    free(d->ncentres);
+    free(d->targets);
+    free(d->conics);
+    free(d);
+}
+
+const rigcal_blob_t *rigcal_detector_blobs(const rigcal_detector_t *d, size_t *count)
+{
+    if (count)
+        *count = d ? d->n_blobs : 0;
+    return d ? d->blobs : NULL;
+}
+
+/* ---- Stage 1: threshold -------------------------------------------------------------------- */
+
+static inline uint32_t pix(const rigcal_image_t *im, const void *row, int32_t x)
+{
+    return im->format == RIGCAL_IMAGE_GREY8 ? ((const uint8_t *)row)[x]
+                                            : ((const uint16_t *)row)[x];
+}
+
+/* cmin = min(cmin, r), cmax = max(cmax, r) element-wise over w bytes. */
+static void colminmax_u8(uint8_t *restrict cmin, uint8_t *restrict cmax, const uint8_t *restrict r,
+                         int32_t w)
+{
+    int32_t x = 0;
+#if defined(__SSE2__)
+    for (; x + 16 <= w; x += 16) {
+        const __m128i v = _mm_loadu_si128((const __m128i *)(const void *)(r + x));
+        __m128i *pmin = (__m128i *)(void *)(cmin + x), *pmax = (__m128i *)(void *)(cmax + x);
+        _mm_storeu_si128(pmin, _mm_min_epu8(_mm_loadu_si128(pmin), v));
+        _mm_storeu_si128(pmax, _mm_max_epu8(_mm_loadu_si128(pmax), v));
+    }
+#elif defined(__ARM_NEON)
+    for (; x + 16 <= w; x += 16) {
+        const uint8x16_t v = vld1q_u8(r + x);
+        vst1q_u8(cmin + x, vminq_u8(vld1q_u8(cmin + x), v));
+        vst1q_u8(cmax + x, vmaxq_u8(vld1q_u8(cmax + x), v));
+    }
+#endif
+    for (; x < w; x++) {
+        cmin[x] = r[x] < cmin[x] ? r[x] : cmin[x];
+        cmax[x] = r[x] > cmax[x] ? r[x] : cmax[x];
+    }
+}
+
+/* Per-tile min/max, then (min + max) / 2 over each 3x3 tile neighbourhood where the range
+ * reaches the contrast floor (the tile min/max scheme of AprilTag 2: Wang & Olson, IROS 2016,
+ * sec. III-B); low-contrast tiles take the nearest contrasted tile's threshold by a two-pass
+ * chamfer propagation (Borgefors 1986), so the inside of a circle of any size follows the
+ * threshold of its own edge. */
+static rigcal_status_t threshold_tiles(rigcal_detector_t *d, const rigcal_image_t *im)
+{
+    const int32_t w = im->width, h = im->height;
+    const int32_t gw = (w + TILE - 1) / TILE, gh = (h + TILE - 1) / TILE;
+    const size_t nt = (size_t)gw * (size_t)gh;
+    if (!RESERVE(d, tmin, tmin_cap, nt) || !RESERVE(d, tmax, tmax_cap, nt) ||
+        !RESERVE(d, thr, thr_cap, nt) || !RESERVE(d, tdist, tdist_cap, nt))
+        return RIGCAL_STATUS_NOMEM;
+    if (!RESERVE(d, bits, bits_cap, (size_t)gw + 1))
+        return RIGCAL_STATUS_NOMEM;
+    d->gw = gw;
+    d->gh = gh;
+    int32_t *tmin = d->tmin, *tmax = d->tmax, *thr = d->thr, *dist = d->tdist;
+    /* Column-wise min/max over the tile's rows first (element-wise over whole rows, which the
+     * compiler vectorises), then over each tile's 8 columns. */
+    if (!RESERVE(d, colbuf, colbuf_cap, 4 * (size_t)gw * TILE))
+        return RIGCAL_STATUS_NOMEM;
+    for (int32_t ty = 0; ty < gh; ty++) {
+        int32_t *mn = tmin + (size_t)ty * gw, *mx = tmax + (size_t)ty * gw;
+        const int32_t y0 = ty * TILE, y1 = y0 + TILE < h ? y0 + TILE : h;
+        if (im->format == RIGCAL_IMAGE_GREY8) {
+            uint8_t *restrict cmin = d->colbuf, *restrict cmax = d->colbuf + (size_t)gw * TILE;
+            memcpy(cmin, rigcal_image_row(im, y0), (size_t)w);
+            memcpy(cmax, rigcal_image_row(im, y0), (size_t)w);
+            for (int32_t y = y0 + 1; y < y1; y++)
+                colminmax_u8(cmin, cmax, rigcal_image_row(im, y), w);
+            for (int32_t tx = 0; tx < gw; tx++) {
+                const int32_t x0 = tx * TILE, x1 = x0 + TILE < w ? x0 + TILE : w;
+                uint8_t lo = cmin[x0], hi = cmax[x0];
+                for (int32_t x = x0 + 1; x < x1; x++) {
+                    lo = cmin[x] < lo ? cmin[x] : lo;
+                    hi = cmax[x] > hi ? cmax[x] : hi;
+                }
+                mn[tx] = lo;
+                mx[tx] = hi;
+            }
+        } else {
+            uint16_t *restrict cmin = (uint16_t *)(void *)d->colbuf;
+            uint16_t *restrict cmax = cmin + (size_t)gw * TILE;
+            memcpy(cmin, rigcal_image_row(im, y0), 2 * (size_t)w);
+            memcpy(cmax, rigcal_image_row(im, y0), 2 * (size_t)w);
+            for (int32_t y = y0 + 1; y < y1; y++) {
+                const uint16_t *restrict r = rigcal_image_row(im, y);
+                for (int32_t x = 0; x < w; x++) {
+                    cmin[x] = r[x] < cmin[x] ? r[x] : cmin[x];
+                    cmax[x] = r[x] > cmax[x] ? r[x] : cmax[x];
+                }
+            }
+            for (int32_t tx = 0; tx < gw; tx++) {
+                const int32_t x0 = tx * TILE, x1 = x0 + TILE < w ? x0 + TILE : w;
+                uint16_t lo = cmin[x0], hi = cmax[x0];
+                for (int32_t x = x0 + 1; x < x1; x++) {
+                    lo = cmin[x] < lo ? cmin[x] : lo;
+                    hi = cmax[x] > hi ? cmax[x] : hi;
+                }
+                mn[tx] = lo;
+                mx[tx] = hi;
+            }
+        }
+    }
+    const double scale = im->format == RIGCAL_IMAGE_GREY16 ? ldexp(1.0, im->bits - 8) : 1.0;
+    const int32_t floor_c = (int32_t)ceil(d->params.min_contrast * scale);
+    int any = 0;
+    for (int32_t ty = 0; ty < gh; ty++) {
+        for (int32_t tx = 0; tx < gw; tx++) {
+            int32_t lo = INT32_MAX, hi = -1;
+            for (int32_t yy = ty - 1; yy <= ty + 1; yy++) {
+                if (yy < 0 || yy >= gh)
+                    continue;
+                for (int32_t xx = tx - 1; xx <= tx + 1; xx++) {
+                    if (xx < 0 || xx >= gw)
+                        continue;
+                    const size_t k = (size_t)yy * gw + xx;
+                    lo = tmin[k] < lo ? tmin[k] : lo;
+                    hi = tmax[k] > hi ? tmax[k] : hi;
+                }
+            }
+            const size_t k = (size_t)ty * gw + tx;
+            if (hi - lo >= floor_c && hi - lo > 0) {
+                /* The pixel is foreground below thr (dark) or above it (light): round so that a
+                 * two-level image splits its levels. */
+                thr[k] = (lo + hi + 1) / 2;
+                dist[k] = 0;
+                any = 1;
+            } else {
+                dist[k] = INT32_MAX;
+            }
+        }
+    }
+    if (!any) {
+        /* No contrast anywhere: nothing is foreground. */
+        const int32_t none = d->light ? INT32_MAX : INT32_MIN;
+        for (size_t k = 0; k < nt; k++)
+            thr[k] = none;
+        return RIGCAL_STATUS_OK;
+    }
+    /* Chamfer 3-4 propagation of the nearest threshold, forward then backward. */
+    for (int32_t ty = 0; ty < gh; ty++) {
+        for (int32_t tx = 0; tx < gw; tx++) {
+            const size_t k = (size_t)ty * gw + tx;
+            int32_t best = dist[k];
+            int32_t val = thr[k];
+            const int32_t nb[4][3] = {{-1, 0, 3}, {-1, -1, 4}, {0, -1, 3}, {1, -1, 4}};
+            for (int i = 0; i < 4; i++) {
+                const int32_t xx = tx + nb[i][0], yy = ty + nb[i][1];
+                if (xx < 0 || xx >= gw || yy < 0)
+                    continue;
+                const size_t kk = (size_t)yy * gw + xx;
+                if (dist[kk] != INT32_MAX && dist[kk] + nb[i][2] < best) {
+                    best = dist[kk] + nb[i][2];
+                    val = thr[kk];
+                }
+            }
+            dist[k] = best;
+            thr[k] = val;
+        }
+    }
+    for (int32_t ty = gh - 1; ty >= 0; ty--) {
+        for (int32_t tx = gw - 1; tx >= 0; tx--) {
+            const size_t k = (size_t)ty * gw + tx;
+            int32_t best = dist[k];
+            int32_t val = thr[k];
+            const int32_t nb[4][3] = {{1, 0, 3}, {1, 1, 4}, {0, 1, 3}, {-1, 1, 4}};
+            for (int i = 0; i < 4; i++) {
+                const int32_t xx = tx + nb[i][0], yy = ty + nb[i][1];
+                if (xx < 0 || xx >= gw || yy >= gh)
+                    continue;
+                const size_t kk = (size_t)yy * gw + xx;
+                if (dist[kk] != INT32_MAX && dist[kk] + nb[i][2] < best) {
+                    best = dist[kk] + nb[i][2];
+                    val = thr[kk];
+                }
+            }
+            dist[k] = best;
+            thr[k] = val;
+        }
+    }
+    return RIGCAL_STATUS_OK;
+}
+
+/* Foreground bits of row y: bit i of bits[tx] is pixel tx * 8 + i. Bits past the width are 0. */
+static void threshold_row(rigcal_detector_t *d, const rigcal_image_t *im, int32_t y)
+{
+    const int32_t w = im->width, gw = d->gw;
+    const size_t trow = (size_t)(y / TILE) * gw;
+    const int32_t *thr = d->thr + trow;
+    const int32_t *tmin = d->tmin + trow, *tmax = d->tmax + trow;
+    uint8_t *bits = d->bits;
+    const void *row = rigcal_image_row(im, y);
+    if (im->format == RIGCAL_IMAGE_GREY8) {
+        const uint8_t *r = row;
+        int32_t tx = 0;
+        for (; (tx + 1) * TILE <= w; tx++) {
+            const uint8_t *p = r + tx * TILE;
+            const int32_t t = thr[tx];
+            /* Most tiles lie wholly on one side of their threshold (plate, insides of circles):
+             * their 8x8 min/max decide without reading the pixels again. */
+            if (d->light ? tmin[tx] > t : tmax[tx] < t) {
+                bits[tx] = 0xFF;
+                continue;
+            }
+            if (d->light ? tmax[tx] <= t : tmin[tx] >= t) {
+                bits[tx] = 0;
+                continue;
+            }
+            /* dark: p < t  <=>  p <= t - 1;  light: p > t  <=>  p >= t + 1. */
+            const int32_t edge = d->light ? t + 1 : t - 1;
+            if (edge < 0 || edge > 255) {
+                const int all = d->light ? edge < 0 : edge > 255;
+                bits[tx] = all ? 0xFF : 0;
+                continue;
+            }
+#if defined(__SSE2__)
+            const __m128i v = _mm_loadl_epi64((const __m128i *)(const void *)p);
+            const __m128i e = _mm_set1_epi8((char)(uint8_t)edge);
+            const __m128i hit = d->light ? _mm_cmpeq_epi8(_mm_max_epu8(v, e), v)
+                                         : _mm_cmpeq_epi8(_mm_min_epu8(v, e), v);
+            bits[tx] = (uint8_t)(_mm_movemask_epi8(hit) & 0xFF);
+#else
+            unsigned b = 0;
+            if (d->light) {
+                for (int k = 0; k < TILE; k++)
+                    b |= (unsigned)(p[k] >= edge) << k;
+            } else {
+                for (int k = 0; k < TILE; k++)
+                    b |= (unsigned)(p[k] <= edge) << k;
+            }
+            bits[tx] = (uint8_t)b;
+#endif
+        }
+        if (tx < gw) {
+            unsigned b = 0;
+            const int32_t t = thr[tx];
+            for (int32_t x = tx * TILE; x < w; x++) {
+                const int f = d->light ? r[x] > t : r[x] < t;
+                b |= (unsigned)f << (x - tx * TILE);
+            }
+            bits[tx] = (uint8_t)b;
+        }
+    } else {
+        for (int32_t tx = 0; tx < gw; tx++) {
+            unsigned b = 0;
+            const int64_t t = thr[tx];
+            for (int32_t x = tx * TILE; x < w && x < (tx + 1) * TILE; x++) {
+                const int64_t v = pix(im, row, x);
+                const int f = d->light ? v > t : v < t;
+                b |= (unsigned)f << (x - tx * TILE);
+            }
+            bits[tx] = (uint8_t)b;
+        }
+    }
+}
+
+rigcal_status_t rigcal_detect_threshold(uint8_t *mask, size_t mask_stride, rigcal_detector_t *d,
+                                        const rigcal_image_t *image, int32_t light)
+{
+    if (!mask || !d || !image || rigcal_image_check(image) != RIGCAL_STATUS_OK ||
+        mask_stride < (size_t)image->width)
+        return RIGCAL_STATUS_INVAL;
+    const int32_t saved = d->light;
+    d->light = light != 0;
+    rigcal_status_t st = threshold_tiles(d, image);
+    if (st == RIGCAL_STATUS_OK) {
+        for (int32_t y = 0; y < image->height; y++) {
+            threshold_row(d, image, y);
+            uint8_t *m = mask + (size_t)y * mask_stride;
+            for (int32_t x = 0; x < image->width; x++)
+                m[x] = (uint8_t)((d->bits[x / TILE] >> (x % TILE)) & 1);
+        }
+    }
+    d->light = saved;
+    return st;
+}
+
+/* ---- Stage 2: run-length connected components ----------------------------------------------- */
+
+static inline int32_t find_root(int32_t *parent_of, size_t stride_ints, int32_t i)
+{
+    /* Path halving over the `parent` field of an array of run structs. */
+    while (parent_of[(size_t)i * stride_ints] != i) {
+        const int32_t p = parent_of[(size_t)i * stride_ints];
+        const int32_t gp = parent_of[(size_t)p * stride_ints];
+        parent_of[(size_t)i * stride_ints] = gp;
+        i = gp;
+    }
+    return i;
+}
+
+#define FG_STRIDE (sizeof(fg_run_t) / sizeof(int32_t))
+#define BG_STRIDE (sizeof(bg_run_t) / sizeof(int32_t))
+
+static void unite(int32_t *parent_of, size_t stride, int32_t a, int32_t b)
+{
+    a = find_root(parent_of, stride, a);
+    b = find_root(parent_of, stride, b);
+    /* The smaller index is the root: a component's root is its first run in raster order. */
+    if (a < b)
+        parent_of[(size_t)b * stride] = a;
+    else if (b < a)
+        parent_of[(size_t)a * stride] = b;
+}
+
+typedef struct {
+    size_t n_fg, n_bg;
+    size_t fg_prev, fg_cur; /* first fg run of the previous / current row */
+    size_t bg_prev, bg_cur;
+} runs_state_t;
+
+/* Appends the runs of the current bits row y and unites them with the previous row's. */
+static rigcal_status_t runs_row(rigcal_detector_t *d, runs_state_t *s, int32_t y, int32_t w)
+{
+    const int32_t gw = d->gw;
+    /* Worst case: alternating pixels. Reserve once per row for the row's maximum. */
+    const size_t most = (size_t)w / 2 + 2;
+    if (!RESERVE(d, fg, fg_cap, s->n_fg + most) || !RESERVE(d, bg, bg_cap, s->n_bg + most))
+        return RIGCAL_STATUS_NOMEM;
+    s->fg_prev = s->fg_cur;
+    s->bg_prev = s->bg_cur;
+    s->fg_cur = s->n_fg;
+    s->bg_cur = s->n_bg;
+    int in_fg = 0;
+    int32_t start = 0;
+    for (int32_t tx = 0; tx < gw; tx++) {
+        const unsigned b = d->bits[tx];
+        if (b == (in_fg ? 0xFFu : 0u))
+            continue;
+        for (int k = 0; k < TILE; k++) {
+            const int f = (b >> k) & 1;
+            if (f == in_fg)
+                continue;
+            const int32_t x = tx * TILE + k;
+            if (x >= w)
+                break;
+            if (f) { /* background run [start, x) ends, fg starts */
+                if (x > start) {
+                    bg_run_t *r = &d->bg[s->n_bg];
+                    r->x0 = start;
+                    r->x1 = x;
+                    r->y = y;
+                    r->parent = (int32_t)s->n_bg;
+                    r->left = s->n_fg > s->fg_cur ? (int32_t)(s->n_fg - 1) : -1;
+                    r->right = (int32_t)s->n_fg;
+                    s->n_bg++;
+                }
+            } else {
+                fg_run_t *r = &d->fg[s->n_fg];
+                r->x0 = start;
+                r->x1 = x;
+                r->y = y;
+                r->parent = (int32_t)s->n_fg;
+                s->n_fg++;
+            }
+            start = x;
+            in_fg = f;
+        }
+    }
+    if (in_fg) {
+        fg_run_t *r = &d->fg[s->n_fg];
+        r->x0 = start;
+        r->x1 = w;
+        r->y = y;
+        r->parent = (int32_t)s->n_fg;
+        s->n_fg++;
+    } else if (w > start) {
+        bg_run_t *r = &d->bg[s->n_bg];
+        r->x0 = start;
+        r->x1 = w;
+        r->y = y;
+        r->parent = (int32_t)s->n_bg;
+        r->left = s->n_fg > s->fg_cur ? (int32_t)(s->n_fg - 1) : -1;
+        r->right = -1;
+        s->n_bg++;
+    }
+    if (y > 0) {
+        /* 4-connectivity: runs of consecutive rows that share a column. */
+        size_t i = s->fg_prev, j = s->fg_cur;
+        while (i < s->fg_cur && j < s->n_fg) {
+            const fg_run_t *a = &d->fg[i], *b = &d->fg[j];
+            if (a->x0 < b->x1 && b->x0 < a->x1)
+                unite(&d->fg[0].parent, FG_STRIDE, (int32_t)i, (int32_t)j);
+            if (a->x1 < b->x1)
+                i++;
+            else
+                j++;
+        }
+        i = s->bg_prev;
+        j = s->bg_cur;
+        while (i < s->bg_cur && j < s->n_bg) {
+            const bg_run_t *a = &d->bg[i], *b = &d->bg[j];
+            if (a->x0 < b->x1 && b->x0 < a->x1)
+                unite(&d->bg[0].parent, BG_STRIDE, (int32_t)i, (int32_t)j);
+            if (a->x1 < b->x1)
+                i++;
+            else
+                j++;
+        }
+    }
+    return RIGCAL_STATUS_OK;
+}
+
+static void sums_add(sums_t *s, int32_t x0, int32_t x1, int32_t y)
+{
+    const double n = x1 - x0, a = x0, b = x1 - 1;
+    const double sx = n * (a + b) / 2;
+    /* sum of x^2 for x = a..b */
+    const double sxx = (b * (b + 1) * (2 * b + 1) - (a - 1) * a * (2 * a - 1)) / 6;
+    s->n += n;
+    s->sx += sx;
+    s->sy += n * y;
+    s->sxx += sxx;
+    s->sxy += sx * y;
+    s->syy += n * (double)y * y;
+    if (x0 < s->bbox[0])
+        s->bbox[0] = x0;
+    if (x1 - 1 > s->bbox[2])
+        s->bbox[2] = x1 - 1;
+    if (y < s->bbox[1])
+        s->bbox[1] = y;
+    if (y > s->bbox[3])
+        s->bbox[3] = y;
+}
+
+static void sums_init(sums_t *s)
+{
+    memset(s, 0, sizeof *s);
+    s->bbox[0] = s->bbox[1] = INT32_MAX;
+    s->bbox[2] = s->bbox[3] = -1;
+    s->owner = -1;
+    s->best_hole = -1;
+}
+
+static void moments_of(double c[2], double m[3], const sums_t *s)
+{
+    c[0] = s->sx / s->n;
+    c[1] = s->sy / s->n;
+    /* +1/12: each pixel is a unit square, not a point (keeps tiny blobs' axes right). */
+    m[0] = s->sxx / s->n - c[0] * c[0] + 1.0 / 12;
+    m[1] = s->sxy / s->n - c[0] * c[1];
+    m[2] = s->syy / s->n - c[1] * c[1] + 1.0 / 12;
+}
+
+/* Labels the runs, sums the components and their holes, fills d->comps. */
+static rigcal_status_t label_components(rigcal_detector_t *d, const runs_state_t *s, int32_t h)
+{
+    if (!RESERVE(d, fg_label, fg_label_cap, s->n_fg + 1) ||
+        !RESERVE(d, bg_label, bg_label_cap, s->n_bg + 1))
+        return RIGCAL_STATUS_NOMEM;
+    size_t nc = 0, nb = 0;
+    for (size_t i = 0; i < s->n_fg; i++) {
+        const int32_t r = find_root(&d->fg[0].parent, FG_STRIDE, (int32_t)i);
+        d->fg_label[i] = (size_t)r == i ? (int32_t)nc++ : d->fg_label[r];
+    }
+    for (size_t i = 0; i < s->n_bg; i++) {
+        const int32_t r = find_root(&d->bg[0].parent, BG_STRIDE, (int32_t)i);
+        d->bg_label[i] = (size_t)r == i ? (int32_t)nb++ : d->bg_label[r];
+    }
+    if (!RESERVE(d, fg_sums, fg_sums_cap, nc + 1) || !RESERVE(d, bg_sums, bg_sums_cap, nb + 1) ||
+        !RESERVE(d, comps, comps_cap, nc + 1))
+        return RIGCAL_STATUS_NOMEM;
+    for (size_t k = 0; k < nc; k++)
+        sums_init(&d->fg_sums[k]);
+    for (size_t k = 0; k < nb; k++)
+        sums_init(&d->bg_sums[k]);
+    for (size_t i = 0; i < s->n_fg; i++) {
+        const fg_run_t *r = &d->fg[i];
+        sums_add(&d->fg_sums[d->fg_label[i]], r->x0, r->x1, r->y);
+    }
+    for (size_t i = 0; i < s->n_bg; i++) {
+        const bg_run_t *r = &d->bg[i];
+        sums_t *b = &d->bg_sums[d->bg_label[i]];
+        sums_add(b, r->x0, r->x1, r->y);
+        /* A hole has exactly one fg component beside it and never touches the border. */
+        const int32_t side[2] = {r->left, r->right};
+        for (int k = 0; k < 2; k++) {
+            const int32_t o = side[k] < 0 ? -2 : d->fg_label[side[k]];
+            if (b->owner == -1)
+                b->owner = o;
+            else if (b->owner != o)
+                b->owner = -2;
+        }
+        if (r->y == 0 || r->y == h - 1)
+            b->owner = -2;
+    }
+    for (size_t k = 0; k < nb; k++) {
+        const sums_t *b = &d->bg_sums[k];
+        if (b->owner < 0)
+            continue;
+        sums_t *f = &d->fg_sums[b->owner];
+        f->n_holes++;
+        if (f->best_hole < 0 || d->bg_sums[f->best_hole].n < b->n)
+            f->best_hole = (int32_t)k;
+    }
+    for (size_t k = 0; k < nc; k++) {
+        sums_t filled = d->fg_sums[k];
+        rigcal_component_t *c = &d->comps[k];
+        memset(c, 0, sizeof *c);
+        c->area = filled.n;
+        c->filled_area = filled.n;
+        memcpy(c->bbox, filled.bbox, sizeof c->bbox);
+        c->n_holes = filled.n_holes;
+        if (filled.n_holes) {
+            /* Filled moments: add every hole back. Holes are few; scan them per blob only when
+             * there are holes. */
+            for (size_t j = 0; j < nb; j++) {
+                const sums_t *b = &d->bg_sums[j];
+                if (b->owner != (int32_t)k)
+                    continue;
+                filled.n += b->n;
+                filled.sx += b->sx;
+                filled.sy += b->sy;
+                filled.sxx += b->sxx;
+                filled.sxy += b->sxy;
+                filled.syy += b->syy;
+            }
+            c->filled_area = filled.n;
+            const sums_t *hb = &d->bg_sums[filled.best_hole];
+            c->hole_area = hb->n;
+            moments_of(c->hole_centroid, c->hole_moments, hb);
+        }
+        moments_of(c->centroid, c->moments, &filled);
+    }
+    d->n_comps = nc;
+    return RIGCAL_STATUS_OK;
+}
+
+/* Components of the bits rows that fill_row produces for each y. */
+typedef void (*fill_row_fn)(rigcal_detector_t *d, const void *src, int32_t y);
+
+static rigcal_status_t components_run(rigcal_detector_t *d, fill_row_fn fill, const void *src,
+                                      int32_t w, int32_t h, size_t *n_runs)
+{
+    runs_state_t s = {0};
+    for (int32_t y = 0; y < h; y++) {
+        fill(d, src, y);
+        rigcal_status_t st = runs_row(d, &s, y, w);
+        if (st != RIGCAL_STATUS_OK)
+            return st;
+    }
+    if (n_runs)
+        *n_runs = s.n_fg;
+    return label_components(d, &s, h);
+}
+
+typedef struct {
+    const uint8_t *mask;
+    size_t stride;
+    int32_t w;
+} mask_src_t;
+
+static void fill_from_mask(rigcal_detector_t *d, const void *src, int32_t y)
+{
+    const mask_src_t *m = src;
+    const uint8_t *row = m->mask + (size_t)y * m->stride;
+    memset(d->bits, 0, (size_t)d->gw);
+    for (int32_t x = 0; x < m->w; x++)
+        if (row[x])
+            d->bits[x / TILE] |= (uint8_t)(1u << (x % TILE));
+}
+
+static void fill_from_image(rigcal_detector_t *d, const void *src, int32_t y)
+{
+    threshold_row(d, src, y);
+}
+
+rigcal_status_t rigcal_detect_components(rigcal_component_t *components, size_t capacity,
+                                         size_t *count, rigcal_detector_t *d, const uint8_t *mask,
+                                         size_t mask_stride, int32_t width, int32_t height)
+{
+    if (count)
+        *count = 0;
+    if (!count || !d || !mask || (capacity && !components) || width <= 0 || height <= 0 ||
+        (uint64_t)width * (uint64_t)height > RIGCAL_IMAGE_MAX_PIXELS || mask_stride < (size_t)width)
+        return RIGCAL_STATUS_INVAL;
+    d->gw = (width + TILE - 1) / TILE;
+    if (!RESERVE(d, bits, bits_cap, (size_t)d->gw + 1))
+        return RIGCAL_STATUS_NOMEM;
+    const mask_src_t m = {mask, mask_stride, width};
+    rigcal_status_t st = components_run(d, fill_from_mask, &m, width, height, NULL);
+    if (st != RIGCAL_STATUS_OK)
+        return st;
+    *count = d->n_comps;
+    const size_t n = d->n_comps < capacity ? d->n_comps : capacity;
+    if (n)
+        memcpy(components, d->comps, n * sizeof *components);
+    return d->n_comps <= capacity ? RIGCAL_STATUS_OK : RIGCAL_STATUS_RANGE;
+}
+
+/* ---- Stage 3-5: filters, edges and fits per component -------------------------------------- */
+
+/* Moment ellipse of a filled region: a uniform ellipse with semi-axes a, b has second moments
+ * a^2/4, b^2/4 along its axes. */
+static void moment_ellipse(double axes[2], double *angle, const double m[3])
+{
+    const double tr = m[0] + m[2], df = m[0] - m[2];
+    const double root = sqrt(df * df + 4 * m[1] * m[1]);
+    const double l1 = 0.5 * (tr + root), l2 = 0.5 * (tr - root);
+    axes[0] = 2 * sqrt(l1 > 0 ? l1 : 0);
+    axes[1] = 2 * sqrt(l2 > 0 ? l2 : 0);
+    *angle = 0.5 * atan2(2 * m[1], df);
+}
+
+/* Edges + conic fit of one ellipse-like boundary; 1 if it is a good ellipse. */
+static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, const rigcal_image_t *im,
+                        const double centre[2], const double axes[2], double angle,
+                        int32_t dark_inside)
+{
+    size_t n = 0;
+    double contrast = 0;
+    /* The first look needs only a rough outline: half the rays. */
+    const size_t want = edge_ray_count(axes, MAX_EDGE_POINTS);
+    const size_t half = (want + 1) / 2 > 12 ? (want + 1) / 2 : 12;
+    if (detect_edges_impl(d->edges, half, &n, &contrast, d->profiles, im, centre, axes, angle,
+                          dark_inside, 0) != RIGCAL_STATUS_OK)
+        return 0;
+    if (n < 6 || 10 * n < 7 * half)
+        return 0;
+    /* Rays from the moment ellipse find the outline; once more from the algebraic fit to those
+     * points: rays centred on the true outline sample ink and plate symmetrically, where the
+     * moment ellipse's offset would leak into the level model. */
+    double c1[2], a1[2], ang1;
+    if (detect_fit_direct(c1, a1, &ang1, d->edges, n) != RIGCAL_STATUS_OK)
+        return 0;
+    if (detect_edges_impl(d->edges, MAX_EDGE_POINTS, &n, &contrast, d->profiles, im, c1, a1, ang1,
+                          dark_inside, 0) != RIGCAL_STATUS_OK ||
+        n < 6 || rigcal_detect_fit_conic(blob, d->edges, n) != RIGCAL_STATUS_OK)
+        return 0;
+    blob->contrast = dark_inside ? contrast : -contrast;
+    if (10 * (size_t)blob->n_edges < 7 * edge_ray_count(blob->axes, MAX_EDGE_POINTS))
+        return 0;
+    if (!(blob->residual_px <= d->params.max_residual_px))
+        return 0;
+    /* The fitted ellipse must be the blob's, not something the rays wandered to. */
+    const double ra = blob->axes[0] / axes[0], rb = blob->axes[1] / axes[1];
+    const double dc = hypot(blob->ellipse[0] - centre[0], blob->ellipse[1] - centre[1]);
+    return ra > 0.7 && ra < 1.4 && rb > 0.7 && rb < 1.4 && dc < 0.25 * axes[1] + 1.0;
+}
+
+typedef struct {
+    size_t rejected_size, rejected_fill, border, rejected_fit, rings;
+} filter_counts_t;
+
+static rigcal_status_t make_blobs(rigcal_detector_t *d, const rigcal_image_t *im,
+                                  filter_counts_t *fc, double *edges_ms)
+{
+    const rigcal_detect_params_t *p = &d->params;
+    d->n_blobs = 0;
+    const double t0 = now_ms();
+    const double margin = p->border_margin_px;
+    for (size_t k = 0; k < d->n_comps; k++) {
+        const rigcal_component_t *c = &d->comps[k];
+        const double filled = c->filled_area;
+        const double r_eq = sqrt(filled / M_PI);
+        if (r_eq < p->min_radius_px || r_eq > p->max_radius_px || c->area < 12) {
+            fc->rejected_size++;
+            continue;
+        }
+        if (c->bbox[0] < margin || c->bbox[1] < margin || c->bbox[2] > im->width - 1 - margin ||
+            c->bbox[3] > im->height - 1 - margin) {
+            fc->border++;
+            continue;
+        }
+        double axes[2], angle;
+        moment_ellipse(axes, &angle, c->moments);
+        /* Filled area over the moment ellipse's: 1 for an ellipse, less for other shapes. */
+        const double fill = filled / (M_PI * axes[0] * axes[1]);
+        if (!(axes[1] > 0) || axes[1] < p->min_axis_ratio * 0.8 * axes[0] || fill < p->min_fill ||
+            fill > 1 / p->min_fill) {
+            fc->rejected_fill++;
+            continue;
+        }
+        if (c->n_holes && c->hole_area > 0) {
+            /* Rough check that holes are small or one concentric hole (a ring). */
+            const double hole_frac = c->hole_area / filled;
+            if (hole_frac > 0.02) {
+                const double dh = hypot(c->hole_centroid[0] - c->centroid[0],
+                                        c->hole_centroid[1] - c->centroid[1]);
+                if (dh > 0.15 * axes[1] + 1) {
+                    fc->rejected_fill++;
+                    continue;
+                }
+            }
+        }
+        if (d->n_blobs >= (size_t)p->max_blobs)
+            break;
+        if (!RESERVE(d, blobs, blobs_cap, d->n_blobs + 1) ||
+            !RESERVE(d, blob_comp, blob_comp_cap, d->n_blobs + 1))
+            return RIGCAL_STATUS_NOMEM;
+        rigcal_blob_t *b = &d->blobs[d->n_blobs];
+        memset(b, 0, sizeof *b);
+        if (!fit_boundary(d, b, im, c->centroid, axes, angle, !d->light)) {
+            fc->rejected_fit++;
+            continue;
+        }
+        b->area_px = filled;
+        if (c->n_holes && c->hole_area / filled > 0.02) {
+            /* Ring: the hole's edge is the inverse polarity. */
+            double haxes[2], hangle;
+            moment_ellipse(haxes, &hangle, c->hole_moments);
+            rigcal_blob_t inner;
+            memset(&inner, 0, sizeof inner);
+            if (haxes[1] >= 2 &&
+                fit_boundary(d, &inner, im, c->hole_centroid, haxes, hangle, d->light)) {
+                const double dc =
+                    hypot(inner.ellipse[0] - b->ellipse[0], inner.ellipse[1] - b->ellipse[1]);
+                if (dc < 0.1 * b->axes[1] + 0.5) {
+                    b->ring = 1;
+                    b->inner_ratio =
+                        sqrt(inner.axes[0] * inner.axes[1] / (b->axes[0] * b->axes[1]));
+                    fc->rings++;
+                }
+            }
+        }
+        d->blob_comp[d->n_blobs] = (int32_t)k;
+        d->n_blobs++;
+    }
+    *edges_ms = now_ms() - t0;
+    return RIGCAL_STATUS_OK;
+}
+
+/* ---- The pipeline ---------------------------------------------------------------------------- */
+
+static void append_reason(char *buf, size_t cap, const char *text)
+{
+    const size_t len = strlen(buf);
+    if (len + 3 >= cap)
+        return;
+    snprintf(buf + len, cap - len, "%s%s", len ? "; " : "", text);
+}
+
+/* Conic of a blob refitted in undistorted normalised coordinates (edges unprojected). */
+static rigcal_status_t normalised_conic(rigcal_detector_t *d, double conic[6], double centre[2],
+                                        const rigcal_image_t *im, const rigcal_blob_t *b,
+                                        const rigcal_camera_t *cam)
+{
+    size_t n = 0;
+    rigcal_status_t st = detect_edges_impl(d->edges, MAX_EDGE_POINTS, &n, NULL, d->profiles, im,
+                                           b->ellipse, b->axes, b->angle, !d->light, 0);
+    if (st != RIGCAL_STATUS_OK)
+        return st;
+    for (size_t i = 0; i < n; i++) {
+        double xn[2];
+        st = rigcal_camera_unproject(xn, NULL, cam, d->edges + 2 * i);
+        if (st != RIGCAL_STATUS_OK)
+            return st;
+        d->edges[2 * i] = xn[0];
+        d->edges[2 * i + 1] = xn[1];
+    }
+    rigcal_blob_t nb;
+    memset(&nb, 0, sizeof nb);
+    st = rigcal_detect_fit_conic(&nb, d->edges, n);
+    if (st != RIGCAL_STATUS_OK)
+        return st;
+    memcpy(conic, nb.conic, sizeof nb.conic);
+    centre[0] = nb.ellipse[0];
+    centre[1] = nb.ellipse[1];
+    return RIGCAL_STATUS_OK;
+}
+
+rigcal_status_t rigcal_detect(rigcal_detect_point_t *points, size_t capacity,
+                              rigcal_detect_result_t *result, rigcal_detector_t *d,
+                              const rigcal_image_t *image, const rigcal_camera_t *camera,
+                              rigcal_detect_stats_t *stats)
+{
+    if (!result || !d || !image || (capacity && !points))
+        return RIGCAL_STATUS_INVAL;
+    memset(result, 0, sizeof *result);
+    d->n_blobs = 0;
+    if (stats)
+        memset(stats, 0, sizeof *stats);
+    if (rigcal_image_check(image) != RIGCAL_STATUS_OK) {
+        snprintf(result->reason, sizeof result->reason, "invalid or too large image");
+        return RIGCAL_STATUS_INVAL;
+    }
+    if (camera && rigcal_camera_check(camera) != RIGCAL_STATUS_OK) {
+        snprintf(result->reason, sizeof result->reason, "invalid camera");
+        return RIGCAL_STATUS_INVAL;
+    }
+    const rigcal_detect_params_t *p = &d->params;
+    size_t n_circles = 0;
+    const rigcal_circle_t *circles = rigcal_target_circles(d->target, &n_circles);
+    result->n_circles = n_circles;
+    rigcal_detect_stats_t local;
+    rigcal_detect_stats_t *S = stats ? stats : &local;
+    memset(S, 0, sizeof *S);
+    const double t_start = now_ms();
+
+    rigcal_status_t st = threshold_tiles(d, image);
+    if (st != RIGCAL_STATUS_OK)
+        return st;
+    const double t1 = now_ms();
+    S->threshold_ms = t1 - t_start;
+    st = components_run(d, fill_from_image, image, image->width, image->height, &S->n_runs);
+    if (st != RIGCAL_STATUS_OK)
+        return st;
+    const double t2 = now_ms();
+    S->components_ms = t2 - t1;
+    S->n_components = d->n_comps;
+
+    filter_counts_t fc = {0};
+    double edges_ms = 0;
+    st = make_blobs(d, image, &fc, &edges_ms);
+    if (st != RIGCAL_STATUS_OK)
+        return st;
+    const double t3 = now_ms();
+    /* Edges and fits interleave per blob; one figure for both. */
+    S->edges_ms = edges_ms;
+    S->fit_ms = 0;
+    S->n_rejected_size = fc.rejected_size;
+    S->n_rejected_fill = fc.rejected_fill;
+    S->n_border = fc.border;
+    S->n_rejected_fit = fc.rejected_fit;
+    S->n_blobs = d->n_blobs;
+    S->n_rings = fc.rings;
+    rigcal_log(&p->log, RIGCAL_LOG_DEBUG,
+               "detect: %zu runs, %zu components, %zu blobs (rejected: %zu size, %zu shape, %zu "
+               "border, %zu fit)",
+               S->n_runs, S->n_components, S->n_blobs, fc.rejected_size, fc.rejected_fill,
+               fc.border, fc.rejected_fit);
+
+    for (size_t k = 0; k < n_circles; k++)
+        d->blob_of_circle[k] = -1;
+    rigcal_identify_result_t ir;
+    memset(&ir, 0, sizeof ir);
+    if (d->n_blobs == 0) {
+        snprintf(result->reason, sizeof result->reason, "no circle-like blobs in the image");
+    } else {
+        st = p->identify_fn ? p->identify_fn(p->identify_user, d->blob_of_circle, n_circles, &ir,
+                                             d->blobs, d->n_blobs, d->target, &p->identify)
+                            : rigcal_identify(d->blob_of_circle, n_circles, &ir, d->blobs,
+                                              d->n_blobs, d->target, &p->identify);
+        if (st != RIGCAL_STATUS_OK && st != RIGCAL_STATUS_NOTFOUND) {
+            rigcal_log(&p->log, RIGCAL_LOG_ERROR, "detect: identification failed: %s",
+                       rigcal_strerror(st));
+            return st == RIGCAL_STATUS_NOMEM ? st : RIGCAL_STATUS_INTERNAL;
+        }
+        if (st == RIGCAL_STATUS_NOTFOUND)
+            for (size_t k = 0; k < n_circles; k++)
+                d->blob_of_circle[k] = -1;
+        snprintf(result->reason, sizeof result->reason, "%s",
+                 ir.reason[0] ? ir.reason
+                              : (st == RIGCAL_STATUS_NOTFOUND ? "target not identified" : ""));
+    }
+    const double t4 = now_ms();
+    S->identify_ms = t4 - t3;
+
+    /* Identified circles in target order; validate the identifier's indices. */
+    size_t m = 0;
+    for (size_t k = 0; k < n_circles; k++) {
+        const int32_t bi = d->blob_of_circle[k];
+        if (bi < 0 || (size_t)bi >= d->n_blobs)
+            continue;
+        d->which[m] = (int32_t)k;
+        const rigcal_blob_t *b = &d->blobs[bi];
+        d->targets[2 * m] = circles[k].x;
+        d->targets[2 * m + 1] = circles[k].y;
+        d->centres[2 * m] = b->ellipse[0];
+        d->centres[2 * m + 1] = b->ellipse[1];
+        memcpy(d->conics + 6 * m, b->conic, sizeof b->conic);
+        m++;
+    }
+    int corrected = 0;
+    if (p->true_centre && m >= 4) {
+        int ok = 1;
+        if (camera) {
+            for (size_t j = 0; j < m && ok; j++) {
+                const rigcal_blob_t *b = &d->blobs[d->blob_of_circle[d->which[j]]];
+                if (normalised_conic(d, d->conics + 6 * j, d->ncentres + 2 * j, image, b, camera) !=
+                    RIGCAL_STATUS_OK)
+                    ok = 0;
+            }
+        } else {
+            memcpy(d->ncentres, d->centres, 2 * m * sizeof *d->centres);
+        }
+        int32_t iters = 0;
+        if (ok && rigcal_detect_true_centres(d->ncentres, result->homography, &iters, d->conics,
+                                             d->targets, m,
+                                             p->centre_tolerance_px / (camera ? camera->fx : 1.0),
+                                             p->centre_max_iterations) == RIGCAL_STATUS_OK) {
+            S->centre_iterations = iters;
+            result->homography_normalised = camera != NULL;
+            corrected = 1;
+            if (camera) {
+                for (size_t j = 0; j < m; j++) {
+                    const double X[3] = {d->ncentres[2 * j], d->ncentres[2 * j + 1], 1};
+                    if (rigcal_camera_project(d->centres + 2 * j, NULL, NULL, camera, X) !=
+                        RIGCAL_STATUS_OK) {
+                        corrected = 0;
+                        break;
+                    }
+                }
+            } else {
+                memcpy(d->centres, d->ncentres, 2 * m * sizeof *d->centres);
+            }
+        }
+        if (!corrected) {
+            /* Fall back to the ellipse centres, and say so. */
+            for (size_t j = 0; j < m; j++) {
+                const rigcal_blob_t *b = &d->blobs[d->blob_of_circle[d->which[j]]];
+                d->centres[2 * j] = b->ellipse[0];
+                d->centres[2 * j + 1] = b->ellipse[1];
+            }
+            memset(result->homography, 0, sizeof result->homography);
+            append_reason(result->reason, sizeof result->reason,
+                          "true-centre correction failed: ellipse centres reported");
+            rigcal_log(&p->log, RIGCAL_LOG_WARN, "detect: true-centre correction failed");
+        }
+    } else if (p->true_centre && m > 0) {
+        append_reason(result->reason, sizeof result->reason,
+                      "fewer than 4 circles: ellipse centres reported uncorrected");
+    }
+    if (!corrected && m >= 4) {
+        /* Still report a homography, from whatever centres there are. */
+        double tmp[9];
+        int32_t it0;
+        memcpy(d->ncentres, d->centres, 2 * m * sizeof *d->centres);
+        if (rigcal_detect_true_centres(d->ncentres, tmp, &it0, d->conics, d->targets, m, 0, 0) ==
+            RIGCAL_STATUS_OK)
+            memcpy(result->homography, tmp, sizeof tmp);
+    }
+    if (fc.border) {
+        char note[96];
+        snprintf(note, sizeof note, "%zu blob%s cut by the image border excluded", fc.border,
+                 fc.border == 1 ? "" : "s");
+        if (m < n_circles)
+            append_reason(result->reason, sizeof result->reason, note);
+    }
+    const double t5 = now_ms();
+    S->centre_ms = t5 - t4;
+
+    result->n_needed = m;
+    result->outcome = m == 0           ? RIGCAL_DETECT_NOT_FOUND
+                      : m == n_circles ? RIGCAL_DETECT_FOUND
+                                       : RIGCAL_DETECT_PARTIAL;
+    if (result->outcome == RIGCAL_DETECT_FOUND && p->true_centre && !corrected) {
+        /* Every circle identified, but reported uncorrected: keep the reason. */
+    } else if (result->outcome == RIGCAL_DETECT_FOUND) {
+        result->reason[0] = '\0';
+    }
+    const size_t n_out = m < capacity ? m : capacity;
+    for (size_t j = 0; j < n_out; j++) {
+        const size_t k = (size_t)d->which[j];
+        const int32_t bi = d->blob_of_circle[k];
+        const rigcal_blob_t *b = &d->blobs[bi];
+        rigcal_detect_point_t *pt = &points[j];
+        memset(pt, 0, sizeof *pt); /* padding too: outputs compare bytewise across runs */
+        pt->id = circles[k].id;
+        pt->target[0] = circles[k].x;
+        pt->target[1] = circles[k].y;
+        pt->centre[0] = d->centres[2 * j];
+        pt->centre[1] = d->centres[2 * j + 1];
+        pt->ellipse[0] = b->ellipse[0];
+        pt->ellipse[1] = b->ellipse[1];
+        /* The correction moves the centre by a smooth function whose Jacobian is the identity
+         * to within R/f: the ellipse centre's covariance stands for the true centre's. */
+        memcpy(pt->cov, b->cov, sizeof pt->cov);
+        pt->residual_px = b->residual_px;
+        pt->axes[0] = b->axes[0];
+        pt->axes[1] = b->axes[1];
+        pt->angle = b->angle;
+        pt->blob = bi;
+    }
+    result->n_points = n_out;
+    S->total_ms = now_ms() - t_start;
+    return m <= capacity ? RIGCAL_STATUS_OK : RIGCAL_STATUS_RANGE;
+}

@@ -32,33 +32,108 @@ typedef struct {
     double inner_ratio; /* ring: inner/outer radius ratio measured in the image; 0 otherwise */
 } rigcal_blob_t;
 
-/* ---- Identification: which blob is which circle -------------------------------------------- */
+/* ---- Identification: which blob is which circle --------------------------------------------
+ *
+ * Lattice targets (GRID, ASYMMETRIC, HEXAGONAL, and target files whose circle centres all lie
+ * on one lattice, e.g. DICe's dot plate with ring markers or ROS-Industrial's grid with a big
+ * origin dot): the lattice basis comes from the target's own circle positions. Each blob's
+ * ellipse rectifies its neighbourhood (E^-1/2 maps the image of a circle back to a circle), so
+ * lattice neighbours are found at the target's spacing and angle, in the mirror-free
+ * orientation. The lattice is grown from such a seed, cell by cell, predicting each cell from
+ * its labelled neighbours (a local homography, else an affine map) and accepting the one blob
+ * there whose size and shape match a circle kind of the target; then every cell is re-checked
+ * against its neighbours. The grown patch is placed on the target by every proper lattice
+ * rotation and translation: a cell on a circle of another kind (regular / marker size / ring)
+ * rules a placement out, a cell off the target (clutter on the lattice's continuation) counts
+ * against it. Labels are given only when one placement is best and no other is within one cell,
+ * or, by convention (below), when the target is seen whole and the only other placements are its
+ * own symmetries. So a partial view needs a marker that fixes it ("position ambiguous"
+ * otherwise), an asymmetric grid seen whole is unambiguous, a symmetric grid seen whole is
+ * labelled by convention ("orientation ambiguous" when the convention is off), and a second
+ * lattice that also fits means "two targets in view".
+ *
+ * Symmetric targets: a target whose circle set, kinds included, is mapped onto itself by a
+ * rotation of its lattice (a plain grid: 180 degrees, or 90 for a square one; a plain hexagonal
+ * grid; a grid with markers at symmetric sites) looks the same in each of the k placements so
+ * related, and no image can tell them apart. For calibration each of those labellings is an
+ * equally valid correspondence set (the target maps onto itself; only the recovered pose absorbs
+ * the rotation). With `symmetric_convention` on, when the ONLY ambiguity left is such a symmetry
+ * and every circle of the target is identified under each of the k placements (never for a
+ * partial view, whose ambiguity is of position, not symmetry; never with clutter on the lattice's
+ * continuation or a second lattice that fits), one placement is chosen by this convention:
+ *   for each placement, H is the target -> image homography fitted to all its labels and
+ *   J = dH at the centroid of the target's circle centres; a_x is the angle between J (1, 0)
+ *   (the target's +x axis in the image) and image +u, a_y the angle between J (0, 1) and +v,
+ *   both in [0, 180] degrees. The placement with the smallest a_x wins; placements whose a_x is
+ *   within 3 degrees of that smallest one tie, and among them the smallest a_y wins (then the
+ *   first in the library's fixed rotation order).
+ * The result then says orientation_by_convention = 1 and symmetry_order = k: the labels are
+ * defined only up to the target's k-fold symmetry (circle ids of the chosen placement and of the
+ * true one differ by a rotation of the target by a multiple of 360/k degrees about that
+ * centroid). Near the tie boundary (a_x close to 90 degrees for k = 2, to 45 for k = 4) two
+ * cameras or two frames may choose differently: a stereo caller must make both cameras of a pair
+ * agree (e.g. by checking that the relative rotation between their poses is consistent with the
+ * rig, and re-labelling one view by the symmetry when not) before using their points together.
+ *
+ * Other targets (cumcm2008, target files without a lattice): four basis circles (the markers
+ * when there are four or more, else four spread-out circles; cumcm2008: its four corners) are
+ * assigned to blobs with pruning by ellipse size, shape, rectified distance and orientation;
+ * the homography through them must predict every circle's ellipse (centre, size, shape) and
+ * at least `need` circles must match within a tight tolerance after refitting (all circles for
+ * targets of up to 8, else max(8, half)). Only a unique labelling is accepted. cumcm2008 needs
+ * all five circles (without B its corners form a square).
+ *
+ * Mirror images (a view of the print from behind, or its reflection) are rejected: the
+ * target-to-image map must have the orientation rigcal_target_info_t.front_z implies. A target
+ * whose layout is its own mirror image (plain or asymmetric grids, a grid with one corner dot)
+ * looks the same mirrored, so there a mirror view cannot be told from a real one.
+ *
+ * Marker kinds must differ in ring/dot or in radius by a factor over 1.38 (ring holes by over
+ * 0.26 of the radius); otherwise UNSUPPORTED. The call allocates its working memory. */
 
 typedef struct {
-    rigcal_log_t log;
-    /* Largest distance (px) between a blob and the position the layout predicts for it, relative
-     * to the local circle spacing, for the blob to be accepted. Default 0.25. */
+    rigcal_log_t log; /* debug lines about patches and placements; zeroed: none */
+    /* Largest distance between a blob and the position the layout predicts for it, relative to
+     * the local circle spacing (px / px), for the blob to be accepted while the lattice or
+     * homography is grown. In (0, 0.5]; default 0.25. Final point-set checks are tighter: 0.1
+     * of the predicted ellipse's radius, at least 1.5 px. */
     double max_prediction_error;
+    /* Nonzero (default): a target seen whole whose only ambiguity is its own symmetry is
+     * labelled by the convention above and flagged in the result; zero: refused as "orientation
+     * ambiguous". */
+    int32_t symmetric_convention;
 } rigcal_identify_params_t;
 
-/* Fills `params` with the defaults above. */
+/* Fills `params` with the defaults above. NULL is ignored. */
 RIGCAL_API void rigcal_identify_params_init(rigcal_identify_params_t *params);
 
 typedef struct {
-    size_t n_identified;     /* circles given a blob */
-    int32_t complete;        /* nonzero: every circle of the target identified */
-    double homography[9];    /* target (mm, z = 0) -> image px from the identified ellipse centres,
-                                row-major, h[8] = 1; zero if fewer than 4 were identified */
-    char reason[160];        /* why circles are missing (empty when complete) */
+    size_t n_identified;  /* circles given a blob */
+    int32_t complete;     /* nonzero: every circle of the target identified */
+    double homography[9]; /* target (mm, z = 0) -> image px from the identified ellipse centres,
+                             row-major, h[8] = 1; zero if fewer than 4 were identified */
+    char reason[160];     /* why circles are missing (empty when complete): "partial: N of M
+                             circles; K not seen (...)" or "not found: ..." */
+    /* Nonzero: the target is symmetric and the labels were chosen by the symmetric convention
+     * above, so they are defined only up to the target's symmetry (complete is then nonzero). */
+    int32_t orientation_by_convention;
+    /* With orientation_by_convention: k >= 2, the number of placements related by the target's
+     * symmetry that the labels were chosen among (the order of its rotation symmetry). Otherwise
+     * 1: the labels are absolute. 0 when nothing was identified. */
+    int32_t symmetry_order;
 } rigcal_identify_result_t;
 
-/* Decides which blob images which target circle, from the blobs' centres, shapes and rings.
- * `blob_of_circle` has room for `capacity` entries, at least the target's circle count; entry k
- * (the target's k-th circle, rigcal_target_circles order) receives a blob index or -1.
+/* Decides which blob images which target circle, from the blobs' centres, shapes and rings
+ * (blob fields used: ellipse, axes, angle, ring, inner_ratio; blobs with non-finite or
+ * non-positive values are ignored). `blob_of_circle` has room for `capacity` entries, at least
+ * the target's circle count; entry k (the target's k-th circle, rigcal_target_circles order)
+ * receives a blob index or -1; no blob is given to two circles.
  * Identification is all-or-nothing per circle: a circle is labelled only when the layout's
- * structure makes its identity certain; a wrong label is worse than none.
+ * structure makes its identity certain; a wrong label is worse than none. `params` may be NULL
+ * (defaults). `result` always receives a reason when not complete.
  * Returns OK (also for partial views: see result->complete and ->reason), NOTFOUND when no
- * circle could be identified, RANGE if capacity is too small, INVAL for bad arguments. */
+ * circle could be identified (every entry -1), RANGE if capacity is too small, INVAL for bad
+ * arguments, UNSUPPORTED for targets whose circle kinds cannot be told apart, NOMEM. */
 RIGCAL_API rigcal_status_t rigcal_identify(int32_t *blob_of_circle, size_t capacity,
                                            rigcal_identify_result_t *result,
                                            const rigcal_blob_t *blobs, size_t n_blobs,
@@ -79,8 +154,8 @@ RIGCAL_API rigcal_status_t rigcal_identify(int32_t *blob_of_circle, size_t capac
  *   4. edges       sub-pixel edge points along rays normal to the moment ellipse: the crossing of
  *                  the mid level between the ink and paper levels measured around the blob;
  *   5. fit         conic fit (Halir-Flusser's stable form of Fitzgibbon's direct ellipse fit on
- *                  Hartley-normalised points, then orthogonal-distance Gauss-Newton), residual,
- *                  centre covariance, fit-quality filters;
+ *                  Hartley-normalised points, then Levenberg-Marquardt on Sampson
+ *                  distances), residual, centre covariance, fit-quality filters;
  *   6. identify    rigcal_identify (or the params' hook);
  *   7. centre      the true image of each circle's centre: the pole of the vanishing line
  *                  (from a homography fitted to the current centres) w.r.t. the imaged conic,
@@ -103,15 +178,15 @@ typedef struct {
      * for a tile to set its own threshold. Above the noise range of the tile neighbourhood
      * (about 6.5 sigma), below the circles' contrast. Default 30. */
     double min_contrast;
-    double min_radius_px; /* smallest circle image (geometric mean of semi-axes), default 3 */
-    double max_radius_px; /* largest, default 250 */
-    double min_axis_ratio; /* smallest minor/major axis ratio (0.2 ~ 78 deg tilt), default 0.2 */
-    double min_fill;       /* smallest blob area / moment-ellipse area, default 0.85 */
+    double min_radius_px;   /* smallest circle image (geometric mean of semi-axes), default 3 */
+    double max_radius_px;   /* largest, default 250 */
+    double min_axis_ratio;  /* smallest minor/major axis ratio (0.2 ~ 78 deg tilt), default 0.2 */
+    double min_fill;        /* smallest blob area / moment-ellipse area, default 0.85 */
     double max_residual_px; /* largest RMS edge distance to the fitted conic, default 0.3 */
     /* A blob whose bounding box comes within this many pixels of the image border is excluded
      * (its edge is incomplete) and counted in the stats. Default 2. */
     double border_margin_px;
-    int32_t max_blobs;        /* most candidates fitted per frame, default 4096 */
+    int32_t max_blobs; /* most candidates fitted per frame, default 4096 */
     /* True-centre iteration: stops when no centre moves by more than `centre_tolerance_px`
      * (default 1e-6 px) between iterations, or after `centre_max_iterations` (default 10). */
     double centre_tolerance_px;
@@ -131,14 +206,14 @@ RIGCAL_API void rigcal_detect_params_init(rigcal_detect_params_t *params);
 /* Per-stage wall time (CLOCK_MONOTONIC, milliseconds) and counts of the last call. */
 typedef struct {
     double threshold_ms, components_ms, edges_ms, fit_ms, identify_ms, centre_ms, total_ms;
-    size_t n_runs;          /* runs of foreground pixels */
-    size_t n_components;    /* connected components */
-    size_t n_rejected_size; /* area / radius out of range */
-    size_t n_rejected_fill; /* not elliptical enough from moments */
-    size_t n_border;        /* excluded for touching the border */
-    size_t n_rejected_fit;  /* edge or conic fit failed or too poor */
-    size_t n_blobs;         /* blobs passed to identification */
-    size_t n_rings;         /* of which rings */
+    size_t n_runs;             /* runs of foreground pixels */
+    size_t n_components;       /* connected components */
+    size_t n_rejected_size;    /* area / radius out of range */
+    size_t n_rejected_fill;    /* not elliptical enough from moments */
+    size_t n_border;           /* excluded for touching the border */
+    size_t n_rejected_fit;     /* edge or conic fit failed or too poor */
+    size_t n_blobs;            /* blobs passed to identification */
+    size_t n_rings;            /* of which rings */
     int32_t centre_iterations; /* iterations of the true-centre loop */
 } rigcal_detect_stats_t;
 
@@ -150,22 +225,22 @@ typedef enum {
 
 /* One identified circle. */
 typedef struct {
-    int32_t id;           /* the circle's id in the target */
-    double target[2];     /* its centre on the target, mm */
-    double centre[2];     /* the true image of its centre, px */
-    double ellipse[2];    /* centre of the fitted ellipse, px (what blob detectors report) */
-    double cov[4];        /* covariance of `centre`, px^2, row-major 2x2 */
-    double residual_px;   /* RMS distance of the edge points to the fitted conic, px */
-    double axes[2];       /* fitted ellipse semi-axes, major then minor, px */
-    double angle;         /* major axis direction, radians from +u towards +v */
-    int32_t blob;         /* index into rigcal_detector_blobs() */
+    int32_t id;         /* the circle's id in the target */
+    double target[2];   /* its centre on the target, mm */
+    double centre[2];   /* the true image of its centre, px */
+    double ellipse[2];  /* centre of the fitted ellipse, px (what blob detectors report) */
+    double cov[4];      /* covariance of `centre`, px^2, row-major 2x2 */
+    double residual_px; /* RMS distance of the edge points to the fitted conic, px */
+    double axes[2];     /* fitted ellipse semi-axes, major then minor, px */
+    double angle;       /* major axis direction, radians from +u towards +v */
+    int32_t blob;       /* index into rigcal_detector_blobs() */
 } rigcal_detect_point_t;
 
 typedef struct {
     rigcal_detect_outcome_t outcome;
-    size_t n_points;      /* points written */
-    size_t n_needed;      /* points identified (the capacity needed) */
-    size_t n_circles;     /* circles of the target */
+    size_t n_points;  /* points written */
+    size_t n_needed;  /* points identified (the capacity needed) */
+    size_t n_circles; /* circles of the target */
     /* Target (mm, z = 0) -> image homography fitted to the true centres, row-major, h[8] = 1.
      * With a camera it maps into undistorted normalised coordinates (x', y'), not pixels.
      * Zero when fewer than 4 circles were identified. */
@@ -199,14 +274,12 @@ RIGCAL_API void rigcal_detector_destroy(rigcal_detector_t *det);
  * output bit for bit. */
 RIGCAL_API rigcal_status_t rigcal_detect(rigcal_detect_point_t *points, size_t capacity,
                                          rigcal_detect_result_t *result, rigcal_detector_t *det,
-                                         const rigcal_image_t *image,
-                                         const rigcal_camera_t *camera,
+                                         const rigcal_image_t *image, const rigcal_camera_t *camera,
                                          rigcal_detect_stats_t *stats);
 
 /* The blobs of the detector's last rigcal_detect call (owned by the detector, valid until its
  * next call or destruction); `count` receives their number. */
-RIGCAL_API const rigcal_blob_t *rigcal_detector_blobs(const rigcal_detector_t *det,
-                                                      size_t *count);
+RIGCAL_API const rigcal_blob_t *rigcal_detector_blobs(const rigcal_detector_t *det, size_t *count);
 
 /* ---- Stages, each callable alone ---- */
 
@@ -220,12 +293,13 @@ RIGCAL_API rigcal_status_t rigcal_detect_threshold(uint8_t *mask, size_t mask_st
 
 /* A connected component of the mask. */
 typedef struct {
-    double area;          /* pixels, holes not included */
-    double centroid[2];   /* px, holes filled */
-    double moments[3];    /* central second moments uu, uv, vv of the filled blob, px^2 */
-    int32_t bbox[4];      /* umin, vmin, umax, vmax (inclusive) */
-    int32_t n_holes;      /* enclosed background components */
-    double hole_area;     /* area of the largest hole */
+    double area;        /* pixels, holes not included */
+    double filled_area; /* pixels, holes included */
+    double centroid[2]; /* px, holes filled */
+    double moments[3];  /* central second moments uu, uv, vv of the filled blob, px^2 */
+    int32_t bbox[4];    /* umin, vmin, umax, vmax (inclusive) */
+    int32_t n_holes;    /* enclosed background components */
+    double hole_area;   /* area of the largest hole */
     double hole_centroid[2];
     double hole_moments[3];
 } rigcal_component_t;
@@ -234,11 +308,10 @@ typedef struct {
  * rigcal_detect_threshold), in raster order of their first pixel, into `components` (room for
  * `capacity`); `count` receives the total. RANGE if it does not fit (the first `capacity` are
  * written). INVAL, NOMEM. */
-RIGCAL_API rigcal_status_t rigcal_detect_components(rigcal_component_t *components,
-                                                    size_t capacity, size_t *count,
-                                                    rigcal_detector_t *det, const uint8_t *mask,
-                                                    size_t mask_stride, int32_t width,
-                                                    int32_t height);
+RIGCAL_API rigcal_status_t rigcal_detect_components(rigcal_component_t *components, size_t capacity,
+                                                    size_t *count, rigcal_detector_t *det,
+                                                    const uint8_t *mask, size_t mask_stride,
+                                                    int32_t width, int32_t height);
 
 /* Stage 4: sub-pixel edge points of the boundary of an ellipse-like region of `image` near the
  * approximate ellipse (centre, semi-axes `axes`, major-axis `angle`, px), searched along rays
@@ -251,16 +324,15 @@ RIGCAL_API rigcal_status_t rigcal_detect_components(rigcal_component_t *componen
 RIGCAL_API rigcal_status_t rigcal_detect_edges(double *points_xy, size_t capacity, size_t *count,
                                                double *contrast, const rigcal_image_t *image,
                                                const double centre[2], const double axes[2],
-                                               double angle, int32_t dark_inside,
-                                               double search_px);
+                                               double angle, int32_t dark_inside, double search_px);
 
 /* Stage 5: fits a conic to `n` points (x, y pairs) and fills the geometric fields of `blob`
  * (ellipse, axes, angle, conic, residual_px, cov, n_edges; the others are left alone).
  * Algebraic seed: Halir & Flusser, "Numerically stable direct least squares fitting of
- * ellipses" (1998), on points normalised as Hartley (1997); refinement: Gauss-Newton on the
- * orthogonal distances over (centre, axes, angle) (Ahn et al., "Least-squares orthogonal
- * distances fitting of circle, sphere, ellipse...", Pattern Recognition 34, 2001), points
- * farther than 4 robust sigmas dropped once. cov = s^2 (J^T J)^-1 with s^2 the residual
+ * ellipses" (1998), on points normalised as Hartley (1997); refinement: Levenberg-Marquardt
+ * on Sampson's first-order orthogonal distances (Sampson, CGIP 18, 1982) over (centre,
+ * semi-axes, angle); points farther than 4 robust sigmas (1.4826 * median) dropped once.
+ * residual_px is the RMS of those distances. cov = s^2 (J^T J)^-1 with s^2 the residual
  * variance. INVAL (n < 6 or non-finite), DEGENERATE (no ellipse), NOCONVERGE. */
 RIGCAL_API rigcal_status_t rigcal_detect_fit_conic(rigcal_blob_t *blob, const double *points_xy,
                                                    size_t n);

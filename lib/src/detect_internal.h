@@ -1,0 +1,34 @@
+/* SPDX-License-Identifier: MIT */
+/* Private pieces shared by the detection sources (detect*.c, detect_conic.cpp). */
+#ifndef RIGCAL_DETECT_INTERNAL_H
+#define RIGCAL_DETECT_INTERNAL_H
+
+#include "rigcal/detect.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* Longest ray profile kept per ray: (in + out) / 0.5 px + 1 samples. */
+#define EDGE_MAX_SAMPLES 20
+
+/* Rays rigcal_detect_edges casts for an ellipse of semi-axes `axes`, at most `capacity`. */
+size_t edge_ray_count(const double axes[2], size_t capacity);
+
+/* rigcal_detect_edges without its argument checks (the pipeline has checked the image once);
+ * `ws` holds edge_ray_count() * EDGE_MAX_SAMPLES floats of workspace. */
+rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *count,
+                                  double *contrast, float *ws, const rigcal_image_t *image,
+                                  const double centre[2], const double axes[2], double angle,
+                                  int32_t dark_inside, double search_px);
+
+/* The algebraic (Halir-Flusser) ellipse fit alone: centre, semi-axes (major first) and angle.
+ * DEGENERATE when the points do not determine an ellipse. */
+rigcal_status_t detect_fit_direct(double centre[2], double axes[2], double *angle,
+                                  const double *points_xy, size_t n);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif
