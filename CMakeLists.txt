@@ -62,6 +62,9 @@ else()
   set(RIGCAL_PC_LIBS "-lrigcal -lnlopt -lm -lstdc++")
   set(RIGCAL_PC_LIBS_PRIVATE "")
 endif()
+# Relocatable: the prefix is found from where the .pc file lies, so an install with --prefix or
+# DESTDIR into a sysroot still points at its own headers and libraries.
+file(RELATIVE_PATH RIGCAL_PC_TO_PREFIX "/${CMAKE_INSTALL_LIBDIR}/pkgconfig" "/")
 configure_file(cmake/rigcal.pc.in "${CMAKE_CURRENT_BINARY_DIR}/rigcal.pc" @ONLY)
 install(FILES "${CMAKE_CURRENT_BINARY_DIR}/rigcal.pc" DESTINATION ${CMAKE_INSTALL_LIBDIR}/pkgconfig)
 

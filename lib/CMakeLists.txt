@@ -6,9 +6,17 @@ add_library(rigcal
   src/camera.c
   src/pose.c
   src/target.c
+  src/identify.c
+  src/identify_geom.c
   src/detect.c
+  src/detect_edge.c
+  src/detect_conic.cpp
   src/fsyaml.c
   src/camfile.c
+  src/calib.cpp
+  src/calib_geom.cpp
+  src/calib_solve.cpp
+  src/calib_global.cpp
 )
 add_library(rigcal::rigcal ALIAS rigcal)
 rigcal_target_defaults(rigcal)

@@ -11,9 +11,6 @@ set(RIGCAL_SHARED_REAL "${PROJECT_SOURCE_DIR}/../shared/real" CACHE PATH
 # builds unit/test_NAME.c into test_NAME and registers it with ctest. Exit 77 means skipped.
 function(rigcal_add_test name)
   cmake_parse_arguments(T "" "TIMEOUT" "LIBS;LABELS" ${ARGN})
-  if(NOT EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/unit/test_${name}.c") # INTEGRATION-GUARD: remove
-    return()
-  endif()
   add_executable(test_${name} unit/test_${name}.c)
   rigcal_target_defaults(test_${name})
   target_link_libraries(test_${name} PRIVATE rigcal ${T_LIBS} PkgConfig::CMOCKA m)
@@ -33,18 +30,37 @@ rigcal_add_test(status)
 rigcal_add_test(image)
 rigcal_add_test(camera)
 rigcal_add_test(target)
+rigcal_add_test(identify)
+rigcal_add_test(identify_soak LABELS slow TIMEOUT 1800)
+if(RIGCAL_BUILD_APPS) # the photos are decoded by the apps' image reader
+  rigcal_add_test(real LIBS rigcal_imageio LABELS real)
+endif()
 rigcal_add_test(rigfile)
+rigcal_add_test(calib)
+rigcal_add_test(capture LIBS rigcal_capture)
+rigcal_add_test(replay LIBS rigcal_capture)
+rigcal_add_test(sync LIBS rigcal_capture)
+if(RIGCAL_CAPTURE_V4L2)
+  rigcal_add_test(v4l2_mock LIBS rigcal_capture)
+  # Pass-through mocks of the system calls the V4L2 backend makes (STYLE 13). They reach only
+  # calls linked into this executable, so rigcal_capture must be a static library here.
+  target_link_options(test_v4l2_mock PRIVATE
+    "LINKER:--wrap=open64,--wrap=close,--wrap=ioctl,--wrap=poll,--wrap=mmap64,--wrap=munmap")
+endif()
+add_subdirectory(vm)
 if(RIGCAL_BUILD_APPS)
   rigcal_add_test(imageio LIBS rigcal_imageio)
   rigcal_add_test(render LIBS rigcal_render rigcal_imageio)
   rigcal_add_test(detect LIBS rigcal_render rigcal_imageio)
   rigcal_add_test(cli LIBS rigcal_imageio)
-  if(TARGET test_cli) # INTEGRATION-GUARD: remove
-    target_compile_definitions(test_cli PRIVATE RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>")
-    add_dependencies(test_cli rigcal_cli)
-  endif()
+  target_compile_definitions(test_cli PRIVATE RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>")
+  add_dependencies(test_cli rigcal_cli)
   add_subdirectory(bench)
 endif()
+
+# The installed package works for a consumer, by CMake package and by pkg-config.
+add_test(NAME install_consumer COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run.sh ${PROJECT_BINARY_DIR})
+set_tests_properties(install_consumer PROPERTIES LABELS "install" TIMEOUT 300)
 
 if(RIGCAL_FUZZ)
   add_subdirectory(fuzz)

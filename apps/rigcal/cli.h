@@ -45,6 +45,7 @@ int cli_parse_doubles(double *out, int n, const char *cmd, const char *what, con
 void cli_log_stderr(void *user, rigcal_log_level_t level, const char *message);
 
 /* The commands, defined in cmd_*.c. */
+extern const cli_command_t cli_cmd_calibrate;
 extern const cli_command_t cli_cmd_render;
 extern const cli_command_t cli_cmd_detect;
 

@@ -63,13 +63,6 @@ endfunction()
 rigcal_add_fuzzer(pnm LIBS rigcal_imageio)
 rigcal_add_fuzzer(png LIBS rigcal_imageio)
 rigcal_add_fuzzer(jpeg LIBS rigcal_imageio)
-# Written by others at the same time; registered once their sources exist.
-if(EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/fuzz_target.c") # INTEGRATION-GUARD: remove
-  rigcal_add_fuzzer(target)
-endif()
-if(EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/fuzz_detect.c") # INTEGRATION-GUARD: remove
-  rigcal_add_fuzzer(detect LIBS rigcal_imageio)
-endif()
-if(EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/fuzz_camfile.c") # INTEGRATION-GUARD: remove
-  rigcal_add_fuzzer(camfile)
-endif()
+rigcal_add_fuzzer(target)
+rigcal_add_fuzzer(detect LIBS rigcal_imageio)
+rigcal_add_fuzzer(camfile)

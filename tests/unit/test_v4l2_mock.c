@@ -25,17 +25,19 @@
 
 /* The wrapped calls. Every call that does not concern the fake device passes through to the
  * real one (STYLE 13), so the test binary's own files, and libc, behave normally. */
-int __real_open(const char *path, int flags, ...);
+/* The project builds with _FILE_OFFSET_BITS=64, so glibc's headers turn the driver's open() and
+ * mmap() into open64() and mmap64(): those are the symbols to wrap, on 32- and 64-bit alike. */
+int __real_open64(const char *path, int flags, ...);
 int __real_close(int fd);
 int __real_ioctl(int fd, unsigned long request, ...);
 int __real_poll(struct pollfd *fds, nfds_t n, int timeout);
-void *__real_mmap(void *addr, size_t len, int prot, int flags, int fd, off_t off);
+void *__real_mmap64(void *addr, size_t len, int prot, int flags, int fd, off_t off);
 int __real_munmap(void *addr, size_t len);
-int __wrap_open(const char *path, int flags, ...);
+int __wrap_open64(const char *path, int flags, ...);
 int __wrap_close(int fd);
 int __wrap_ioctl(int fd, unsigned long request, ...);
 int __wrap_poll(struct pollfd *fds, nfds_t n, int timeout);
-void *__wrap_mmap(void *addr, size_t len, int prot, int flags, int fd, off_t off);
+void *__wrap_mmap64(void *addr, size_t len, int prot, int flags, int fd, off_t off);
 int __wrap_munmap(void *addr, size_t len);
 
 #define FAKE_PATH "/dev/rigcal-fake-video"
@@ -366,7 +368,7 @@ static int fake_ioctl(unsigned long request, void *arg)
     return fail_with(ENOTTY);
 }
 
-int __wrap_open(const char *path, int flags, ...)
+int __wrap_open64(const char *path, int flags, ...)
 {
     int mode = 0;
     if (flags & (O_CREAT | O_TMPFILE)) {
@@ -376,12 +378,12 @@ int __wrap_open(const char *path, int flags, ...)
         va_end(ap);
     }
     if (strcmp(path, FAKE_PATH) != 0)
-        return __real_open(path, flags, mode);
+        return __real_open64(path, flags, mode);
     if (fake.gone)
         return fail_with(ENODEV);
     assert_true(flags & O_NONBLOCK); /* the capture loop must never block in DQBUF */
     assert_int_equal(fake.fd, -1);   /* one open at a time: no descriptor leaks */
-    fake.fd = __real_open("/dev/null", O_RDWR | O_CLOEXEC);
+    fake.fd = __real_open64("/dev/null", O_RDWR | O_CLOEXEC);
     fake.opens++;
     return fake.fd;
 }
@@ -427,10 +429,10 @@ int __wrap_poll(struct pollfd *fds, nfds_t n, int timeout)
     return 0;
 }
 
-void *__wrap_mmap(void *addr, size_t len, int prot, int flags, int fd, off_t off)
+void *__wrap_mmap64(void *addr, size_t len, int prot, int flags, int fd, off_t off)
 {
     if (fd < 0 || fd != fake.fd)
-        return __real_mmap(addr, len, prot, flags, fd, off);
+        return __real_mmap64(addr, len, prot, flags, fd, off);
     if (++fake.mmap_calls == fake.fail_mmap_at) {
         errno = ENOMEM;
         return MAP_FAILED;

@@ -3,6 +3,7 @@
 #ifndef RIGCAL_RIGCAL_H
 #define RIGCAL_RIGCAL_H
 
+#include "rigcal/calib.h"
 #include "rigcal/camera.h"
 #include "rigcal/detect.h"
 #include "rigcal/image.h"

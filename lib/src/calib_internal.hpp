@@ -1,0 +1,123 @@
+// SPDX-License-Identifier: MIT
+// Private pieces shared by the calibration sources: geometry helpers, the LM solver, the global
+// stage.
+#ifndef RIGCAL_CALIB_INTERNAL_HPP
+#define RIGCAL_CALIB_INTERNAL_HPP
+
+#include "rigcal/calib.h"
+
+#include <Eigen/Dense>
+
+#include <array>
+#include <cstdint>
+#include <vector>
+
+namespace rigcal_calib
+{
+
+using Mat3 = Eigen::Matrix3d;
+using Pose = std::array<double, 6>;
+
+// Normalised DLT + LM refinement; see rigcal_calib_homography. `h` is row-major with h(2,2) = 1.
+rigcal_status_t fit_homography(Mat3 &h, double *rms, const double *xy, const double *uv, size_t n,
+                               size_t stride);
+
+// Pose of the plane from a homography into normalised camera coordinates (K^-1 H), rotation
+// projected onto SO(3) by SVD (Zhang 2000, sec. 3.1 and appendix C). False when H is singular.
+bool pose_from_normalised_homography(Pose &rt, const Mat3 &hn);
+
+// The same decomposition for the global stage: the rotation's first two columns are made
+// orthonormal symmetrically (the bisector construction), without an SVD, for speed; returns R
+// (row-major) and t directly. False when H is singular.
+bool fast_pose_from_normalised_homography(double r[9], double t[3], const Mat3 &hn);
+
+// Gauss-Newton/LM on one view's pose with the camera fixed, over the points flagged in `active`
+// (NULL: all). Returns OK or DEGENERATE (a point behind the camera or a singular system).
+rigcal_status_t refine_pose(Pose &rt, double *rms, const rigcal_camera_t &cam,
+                            const rigcal_calib_point_t *pts, size_t n, const uint8_t *active,
+                            int max_iterations);
+
+// K as a 3x3 matrix (pinhole part of the camera).
+Mat3 camera_matrix(const rigcal_camera_t &cam);
+
+// ---- The joint problem ---------------------------------------------------------------------
+struct Problem {
+    const rigcal_calib_view_t *views = nullptr;
+    size_t n_views = 0;
+    std::vector<std::vector<uint8_t>> active; // per view, per point: 1 = used
+    int n_params = 0;                         // model's intrinsic count
+    std::vector<int> free;                    // free intrinsic indices (fy absent if tied)
+    bool equal_aspect = false;
+    rigcal_calib_loss_t loss = RIGCAL_CALIB_LOSS_HUBER;
+    double loss_scale = 1.0;
+};
+
+struct State {
+    rigcal_camera_t cam;
+    std::vector<Pose> rt;
+};
+
+// Robust loss rho(r^2) (so that rho = r^2 for the squared loss) and its IRLS weight rho'(r^2).
+double loss_rho(const Problem &p, double r2);
+double loss_weight(const Problem &p, double r2);
+
+struct LmReport {
+    int iterations = 0;
+    double cost = 0;
+    bool converged = false;
+};
+
+// Levenberg-Marquardt (Marquardt's diagonal damping) over the free intrinsics and every pose,
+// with the pose blocks eliminated by the Schur complement. Returns OK, NOCONVERGE (iteration
+// limit with the cost still falling), DEGENERATE (no valid start: a point behind the camera).
+rigcal_status_t lm_solve(State &s, LmReport &report, const Problem &p, int max_iterations);
+
+// The same problem minimised by an NLopt gradient method (NLOPT_LD_LBFGS or NLOPT_LD_SLSQP,
+// passed as `algorithm`), with the analytic gradient 2 J^T W r and every variable scaled by
+// the square root of its normal-equation diagonal at the start. For the comparison with
+// lm_solve; OK, NOCONVERGE (NLopt failed), DEGENERATE (no valid start).
+rigcal_status_t nlopt_local_solve(State &s, LmReport &report, const Problem &p, int algorithm,
+                                  int max_evaluations);
+
+struct Covariance {
+    Eigen::MatrixXd intrinsics; // free x free
+    std::vector<Eigen::Matrix<double, 6, 6>> pose;
+    double sigma2 = 0;          // residual variance per coordinate, px^2
+    int undetermined = -1;      // intrinsic index the data cannot determine
+    int undetermined_view = -1; // view whose pose it cannot determine
+};
+
+// Covariance at the solution: sigma^2 (J^T J)^-1 with the squared loss over the active points,
+// the intrinsic block from the inverse of the Schur complement. DEGENERATE (undetermined set)
+// when a Jacobi-scaled block has a relative eigenvalue below 1e-12, or too few residuals.
+rigcal_status_t covariance(Covariance &c, const State &s, const Problem &p);
+
+// ---- The global stage ------------------------------------------------------------------------
+struct GlobalInput {
+    const rigcal_calib_view_t *views = nullptr;
+    size_t n_views = 0;
+    std::vector<Mat3> homographies;          // pixel homographies, one per view
+    std::vector<std::vector<size_t>> subset; // per view, the points the cost uses
+    rigcal_camera_t base;                    // fixed values and the model
+    uint32_t fixed = 0;
+    bool equal_aspect = false;
+    const rigcal_camera_t *start = nullptr; // Zhang's seed or the caller's guess, may be NULL
+    rigcal_calib_global_t algorithm = RIGCAL_CALIB_GLOBAL_CRS2;
+    int max_evaluations = 1500;
+    uint64_t seed = 1;
+    Problem loss; // only the loss fields are used
+};
+
+struct GlobalReport {
+    int evaluations = 0;
+    int n_vars = 0;
+    double cost = 0;
+};
+
+// Searches focal lengths, principal point and k1 (those free) inside the physical bounds; the
+// camera `out` receives the best point. OK, NOCONVERGE (NLopt failed), NOMEM.
+rigcal_status_t global_search(rigcal_camera_t &out, GlobalReport &report, const GlobalInput &in);
+
+} // namespace rigcal_calib
+
+#endif
