@@ -93,6 +93,20 @@ bad:
     return -1;
 }
 
+int cli_load_target(rigcal_target_t **out, const char *cmd, const char *spec)
+{
+    rigcal_target_error_t err;
+    memset(&err, 0, sizeof err);
+    rigcal_status_t st = rigcal_target_from_spec(out, &err, spec);
+    if (st == RIGCAL_STATUS_OK)
+        return CLI_EXIT_OK;
+    if (err.line > 0)
+        return cli_error(CLI_EXIT_INPUT, cmd, "target '%s', line %d: %s", spec, (int)err.line,
+                         err.message);
+    return cli_error(CLI_EXIT_INPUT, cmd, "target '%s': %s", spec,
+                     err.message[0] ? err.message : rigcal_strerror(st));
+}
+
 void cli_log_stderr(void *user, rigcal_log_level_t level, const char *message)
 {
     static const char *names[] = {"error", "warning", "info", "debug"};

@@ -7,6 +7,7 @@
 #include <stdio.h>
 
 #include "rigcal/status.h"
+#include "rigcal/target.h"
 
 /* Exit codes of every command (documented in `rigcal --help`). */
 enum {
@@ -40,6 +41,11 @@ int cli_parse_int(int *out, const char *cmd, const char *what, const char *text,
 
 /* Parses "a,b,c" of exactly `n` doubles. 0 on success, -1 after printing an error. */
 int cli_parse_doubles(double *out, int n, const char *cmd, const char *what, const char *text);
+
+/* Makes the target of a --target argument (rigcal_target_from_spec: a built-in name, a grid spec or
+ * a target file). Returns CLI_EXIT_OK, or CLI_EXIT_INPUT after printing why, with the line of a
+ * target file that failed. The caller destroys *out. */
+int cli_load_target(rigcal_target_t **out, const char *cmd, const char *spec);
 
 /* A log sink for library callbacks that writes "rigcal: level: message" to stderr. */
 void cli_log_stderr(void *user, rigcal_log_level_t level, const char *message);

@@ -489,10 +489,9 @@ static int run(int argc, char **argv)
         prm.log = (rigcal_log_t){cli_log_stderr, NULL, RIGCAL_LOG_DEBUG};
 
     rigcal_target_t *target = NULL;
-    rigcal_target_error_t terr;
-    if (rigcal_target_from_spec(&target, &terr, target_spec) != RIGCAL_STATUS_OK)
-        return cli_error(CLI_EXIT_INPUT, CMD, "--target %s: line %d: %s", target_spec,
-                         (int)terr.line, terr.message);
+    int target_rc = cli_load_target(&target, CMD, target_spec);
+    if (target_rc != CLI_EXIT_OK)
+        return target_rc;
 
     if (min_points == 0) {
         size_t n_circles = 0;

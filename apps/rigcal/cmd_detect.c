@@ -180,16 +180,10 @@ static int run(int argc, char **argv)
         return cli_error(CLI_EXIT_USAGE, CMD, "no image given (see 'rigcal detect --help')");
 
     rigcal_target_t *target = NULL;
-    rigcal_target_error_t terr;
-    memset(&terr, 0, sizeof terr);
-    rigcal_status_t st = rigcal_target_from_spec(&target, &terr, target_spec);
-    if (st != RIGCAL_STATUS_OK) {
-        if (terr.line > 0)
-            return cli_error(CLI_EXIT_INPUT, CMD, "target '%s', line %d: %s", target_spec,
-                             terr.line, terr.message);
-        return cli_error(CLI_EXIT_INPUT, CMD, "target '%s': %s", target_spec,
-                         terr.message[0] ? terr.message : rigcal_strerror(st));
-    }
+    int target_rc = cli_load_target(&target, CMD, target_spec);
+    if (target_rc != CLI_EXIT_OK)
+        return target_rc;
+    rigcal_status_t st = RIGCAL_STATUS_OK;
     rigcal_camera_t camera;
     if (camera_path) {
         rigcal_file_error_t ferr;
