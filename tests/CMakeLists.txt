@@ -58,9 +58,13 @@ if(RIGCAL_BUILD_APPS)
   add_subdirectory(bench)
 endif()
 
-# The installed package works for a consumer, by CMake package and by pkg-config.
-add_test(NAME install_consumer COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run.sh ${PROJECT_BINARY_DIR})
-set_tests_properties(install_consumer PROPERTIES LABELS "install" TIMEOUT 300)
+# The installed package works for a consumer, by CMake package and by pkg-config. A sanitized
+# build is not an installable artifact (its static library needs the sanitizer runtime).
+if(NOT RIGCAL_SANITIZE)
+  add_test(NAME install_consumer COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run.sh
+                                         ${PROJECT_BINARY_DIR})
+  set_tests_properties(install_consumer PROPERTIES LABELS "install" TIMEOUT 300)
+endif()
 
 if(RIGCAL_FUZZ)
   add_subdirectory(fuzz)
