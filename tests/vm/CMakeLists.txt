@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: MIT
 # The real-kernel capture test: vm_capture runs inside a QEMU VM with Debian's kernel and vivid.
 # The program must be static (a bare busybox initramfs has no libc); sanitizers cannot be.
-if(RIGCAL_SANITIZE OR NOT RIGCAL_CAPTURE_V4L2 OR NOT CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64")
+if(RIGCAL_SANITIZE OR RIGCAL_FUZZ OR NOT RIGCAL_CAPTURE_V4L2 OR NOT CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64")
   return()
 endif()
 add_executable(vm_capture vm_capture.c)
