@@ -28,13 +28,18 @@ endforeach()
 
 file(MAKE_DIRECTORY "${CMAKE_CURRENT_BINARY_DIR}/artifacts")
 
-# rigcal_add_fuzzer(NAME [LIBS lib...]) builds fuzz_NAME.c (linked with rigcal and LIBS) and
+# rigcal_add_fuzzer(NAME [SOURCE file] [DEFINES def...] [LIBS lib...]) builds fuzz_NAME.c (or
+# SOURCE, compiled with DEFINES) linked with rigcal and LIBS, and
 # registers ctest `fuzz_NAME`: RIGCAL_FUZZ_SECONDS of fuzzing on a copy of corpus/NAME in the
 # build dir (libFuzzer adds the inputs it finds there, never to the sources). Crashing inputs
 # land in <build>/tests/fuzz/artifacts/.
 function(rigcal_add_fuzzer name)
-  cmake_parse_arguments(F "" "" "LIBS" ${ARGN})
-  add_executable(fuzz_${name} fuzz_${name}.c)
+  cmake_parse_arguments(F "" "SOURCE" "DEFINES;LIBS" ${ARGN})
+  if(NOT F_SOURCE)
+    set(F_SOURCE fuzz_${name}.c)
+  endif()
+  add_executable(fuzz_${name} ${F_SOURCE})
+  target_compile_definitions(fuzz_${name} PRIVATE ${F_DEFINES})
   target_compile_features(fuzz_${name} PRIVATE c_std_11)
   set_target_properties(fuzz_${name} PROPERTIES C_EXTENSIONS OFF)
   target_compile_options(fuzz_${name} PRIVATE -Wall -Wextra -Wshadow -Wconversion
@@ -60,9 +65,15 @@ function(rigcal_add_fuzzer name)
                                                TIMEOUT ${budget})
 endfunction()
 
-rigcal_add_fuzzer(pnm LIBS rigcal_imageio)
-rigcal_add_fuzzer(png LIBS rigcal_imageio)
-rigcal_add_fuzzer(jpeg LIBS rigcal_imageio)
+rigcal_add_fuzzer(pnm SOURCE fuzz_image.c LIBS rigcal_imageio
+  DEFINES FUZZ_DECODE=rigcal_imageio_decode_pnm FUZZ_ENCODE=rigcal_imageio_encode_pgm
+          FUZZ_REDECODE=rigcal_imageio_decode_pnm)
+rigcal_add_fuzzer(png SOURCE fuzz_image.c LIBS rigcal_imageio
+  DEFINES FUZZ_DECODE=rigcal_imageio_decode_png FUZZ_ENCODE=rigcal_imageio_encode_png
+          FUZZ_REDECODE=rigcal_imageio_decode_png)
+rigcal_add_fuzzer(jpeg SOURCE fuzz_image.c LIBS rigcal_imageio
+  DEFINES FUZZ_DECODE=rigcal_imageio_decode_jpeg FUZZ_ENCODE=rigcal_imageio_encode_pgm
+          FUZZ_REDECODE=rigcal_imageio_decode_pnm)
 rigcal_add_fuzzer(target)
 rigcal_add_fuzzer(detect LIBS rigcal_imageio)
 rigcal_add_fuzzer(camfile)

@@ -1,12 +1,17 @@
 /* SPDX-License-Identifier: MIT */
-/* libFuzzer entry: arbitrary bytes into the JPEG decoder; the decoded grey image must survive a PGM
- * round trip. */
+/* libFuzzer entry: arbitrary bytes into one image decoder; re-encoding and decoding again must give
+ * the same pixels. Built once per format with FUZZ_DECODE (the decoder), FUZZ_ENCODE (a lossless
+ * encoder) and FUZZ_REDECODE (the decoder of what FUZZ_ENCODE writes): JPEG goes through PGM. */
 #include <stddef.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "imageio.h"
+
+#if !defined(FUZZ_DECODE) || !defined(FUZZ_ENCODE) || !defined(FUZZ_REDECODE)
+#error "define FUZZ_DECODE, FUZZ_ENCODE and FUZZ_REDECODE (see tests/fuzz/CMakeLists.txt)"
+#endif
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size);
 
@@ -34,7 +39,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     params.max_pixels = FUZZ_MAX_PIXELS;
     rigcal_image_t image;
     char msg[256];
-    rigcal_status_t st = rigcal_imageio_decode_jpeg(&image, data, size, &params, msg, sizeof msg);
+    rigcal_status_t st = FUZZ_DECODE(&image, data, size, &params, msg, sizeof msg);
     if (st != RIGCAL_STATUS_OK) {
         /* A failure returns no image and always says why. */
         if (image.data || image.width || !msg[0])
@@ -46,12 +51,10 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     {
         void *file;
         size_t file_size;
-        if (rigcal_imageio_encode_pgm(&file, &file_size, &image, msg, sizeof msg) !=
-            RIGCAL_STATUS_OK)
+        if (FUZZ_ENCODE(&file, &file_size, &image, msg, sizeof msg) != RIGCAL_STATUS_OK)
             __builtin_trap();
         rigcal_image_t again;
-        if (rigcal_imageio_decode_pnm(&again, file, file_size, &params, msg, sizeof msg) !=
-                RIGCAL_STATUS_OK ||
+        if (FUZZ_REDECODE(&again, file, file_size, &params, msg, sizeof msg) != RIGCAL_STATUS_OK ||
             !same_pixels(&image, &again))
             __builtin_trap();
         rigcal_image_free(&again);
