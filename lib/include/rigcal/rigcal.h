@@ -9,6 +9,8 @@
 #include "rigcal/image.h"
 #include "rigcal/rigfile.h"
 #include "rigcal/status.h"
+#include "rigcal/stereo.h"
 #include "rigcal/target.h"
+#include "rigcal/triangulate.h"
 
 #endif

@@ -77,6 +77,90 @@ RIGCAL_API rigcal_status_t rigcal_camera_file_save(rigcal_file_error_t *error, c
 RIGCAL_API rigcal_status_t rigcal_file_write_atomic(const char *path, const void *data, size_t size,
                                                     char *msg, size_t msg_size);
 
+/* ---- Rig files
+ * ----------------------------------------------------------------------------------- A stereo rig:
+ * two cameras of one image size and the pose of the right camera relative to the left (DESIGN.md:
+ * X_r = R X_l + t, OpenCV's stereoCalibrate R, T; t in the target's units, mm), with the derived
+ * matrices OpenCV's stereo functions produce, all row-major. */
+#define RIGCAL_RIG_FILE_VERSION 1
+
+typedef struct {
+    rigcal_camera_t left, right; /* same width and height */
+    double rt_right_left[6];
+    double essential[9], fundamental[9];        /* E, F as rigcal_stereo_matrices */
+    double r1[9], r2[9], p1[12], p2[12], q[16]; /* as rigcal_stereo_rectify */
+    double rms_px;                              /* OpenCV's `rms`: reprojection RMS, px */
+} rigcal_rig_t;
+
+/* What a rig file says besides the rig. */
+typedef struct {
+    double sigma_left[RIGCAL_CAMERA_MAX_PARAMS]; /* NaN when unknown */
+    double sigma_right[RIGCAL_CAMERA_MAX_PARAMS];
+    double sigma_rt_right_left[6]; /* rotation vector (rad), t (mm); NaN when unknown */
+    double rms_left_px, rms_right_px, epipolar_rms_px; /* NaN when unknown */
+    int32_t n_pairs;                                   /* pairs it was fitted from; 0 unknown */
+    char source[256];                                  /* what it was made from */
+    char created[32];                                  /* UTC, ISO 8601; save fills it when empty */
+} rigcal_rig_info_t;
+
+/* Unknown everything: NaNs, zeros, empty strings. */
+RIGCAL_API void rigcal_rig_info_init(rigcal_rig_info_t *info);
+
+/* Fills the derived matrices of `rig` (E, F, R1 R2 P1 P2 Q with alpha -1) from its cameras and
+ * rt_right_left. INVAL for bad cameras, DEGENERATE for a zero baseline. */
+RIGCAL_API rigcal_status_t rigcal_rig_derive(rigcal_rig_t *rig);
+
+/* Flags of rigcal_rig_file_parse. */
+#define RIGCAL_RIG_PARSE_FOREIGN                                                                   \
+    1u /* also accept files without rigcal_format_version (written by                              \
+          OpenCV): read by their standard keys, no checksum */
+
+/* Reads a rig from FileStorage YAML text (`length` bytes) with the keys K1 D1 K2 D2 R T E F R1
+ * R2 P1 P2 Q image_width image_height rms and rigcal's extras. Without RIGCAL_RIG_PARSE_FOREIGN
+ * the file must carry rigcal_format_version (UNSUPPORTED for a version other than
+ * RIGCAL_RIG_FILE_VERSION) and a valid checksum line (FORMAT otherwise). Every key must be
+ * present and consistent (R a rotation, E and F agreeing with K1 K2 R T within 1e-6 relative):
+ * FORMAT naming the key otherwise. `info` and `error` may be NULL; `rig` is written only on
+ * success. */
+RIGCAL_API rigcal_status_t rigcal_rig_file_parse(rigcal_rig_t *rig, rigcal_rig_info_t *info,
+                                                 rigcal_file_error_t *error, const char *text,
+                                                 size_t length, uint32_t flags);
+
+/* Reads a rig file rigcal wrote (at most 1 MiB): rigcal_rig_file_parse without FOREIGN, so a
+ * half-written, truncated, edited or foreign file is refused. IO when it cannot be read. This is
+ * the call firmware uses. */
+RIGCAL_API rigcal_status_t rigcal_rig_load(rigcal_rig_t *rig, rigcal_rig_info_t *info,
+                                           rigcal_file_error_t *error, const char *path);
+
+/* Writes `rig` (and `info`, may be NULL) atomically (rigcal_file_write_atomic), sealed with the
+ * checksum line. The derived matrices are written as they are in `rig` (call rigcal_rig_derive
+ * first). INVAL for a rig whose cameras fail rigcal_camera_check or differ in size; IO. */
+RIGCAL_API rigcal_status_t rigcal_rig_save(rigcal_file_error_t *error, const char *path,
+                                           const rigcal_rig_t *rig, const rigcal_rig_info_t *info);
+
+/* ---- Noticing a new rig file
+ * ---------------------------------------------------------------------- For firmware that
+ * triangulates while the daemon may rewrite the rig file: a watch remembers the file's identity
+ * (device, inode, size, modification time) and, when polled between frames, loads a replaced file
+ * with rigcal_rig_load. Polling is a stat() call; nothing runs in the background. A file that is
+ * replaced by one that does not load is reported and the caller keeps its current rig. */
+typedef struct rigcal_rig_watch rigcal_rig_watch_t;
+
+/* Creates a watch on `path` (copied). The file need not exist yet. INVAL, NOMEM. */
+RIGCAL_API rigcal_status_t rigcal_rig_watch_create(rigcal_rig_watch_t **watch, const char *path);
+
+/* Frees a watch; NULL is allowed. */
+RIGCAL_API void rigcal_rig_watch_destroy(rigcal_rig_watch_t *watch);
+
+/* Checks the file. When it changed since the last successful load (or was never loaded) and
+ * loads, `*rig` and `*info` (may be NULL) receive it, `*changed` = 1 and OK is returned. When it
+ * is unchanged, `*changed` = 0 and OK. When it changed but does not load (or vanished), `*rig` is
+ * untouched, `*changed` = 0 and the load's status is returned with its message in `error`; the
+ * same file is not retried until it changes again. */
+RIGCAL_API rigcal_status_t rigcal_rig_watch_poll(rigcal_rig_watch_t *watch, rigcal_rig_t *rig,
+                                                 rigcal_rig_info_t *info, int *changed,
+                                                 rigcal_file_error_t *error);
+
 #ifdef __cplusplus
 }
 #endif

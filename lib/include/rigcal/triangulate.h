@@ -1,0 +1,68 @@
+/* SPDX-License-Identifier: MIT */
+/* Onboard triangulation: 3-D points from a calibrated rig and a pair of image points. */
+#ifndef RIGCAL_TRIANGULATE_H
+#define RIGCAL_TRIANGULATE_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include "rigcal/export.h"
+#include "rigcal/rigfile.h"
+#include "rigcal/status.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+typedef enum {
+    /* Linear least squares (the seed paper's method): the homogeneous DLT system of both
+     * cameras' projection rows in normalised undistorted coordinates, smallest singular vector. */
+    RIGCAL_TRIANGULATE_LINEAR = 0,
+    /* Optimal under Gaussian image noise: Lindstrom's two-iteration correction of the
+     * correspondence onto the epipolar constraint ("Triangulation made easy", CVPR 2010,
+     * niter2), then exact intersection. Never worse than LINEAR in reprojection error. */
+    RIGCAL_TRIANGULATE_OPTIMAL = 1,
+    /* The midpoint of the common perpendicular of the two rays. */
+    RIGCAL_TRIANGULATE_MIDPOINT = 2,
+} rigcal_triangulate_method_t;
+
+/* A rig prepared for triangulation: its cameras, pose and the constants every point needs,
+ * computed once. Plain data; fill with rigcal_triangulator_init, copy freely. */
+typedef struct {
+    rigcal_camera_t left, right;
+    double rt_right_left[6];
+    double rotation[9];  /* R of rt_right_left, row-major */
+    double essential[9]; /* [t]x R, normalised coordinates */
+    int32_t distorted;   /* nonzero: either camera has distortion */
+} rigcal_triangulator_t;
+
+/* Prepares `tri` from `rig`. INVAL for a bad rig (cameras failing rigcal_camera_check),
+ * DEGENERATE for a zero baseline. */
+RIGCAL_API rigcal_status_t rigcal_triangulator_init(rigcal_triangulator_t *tri,
+                                                    const rigcal_rig_t *rig);
+
+/* Triangulates one correspondence (pixels, OpenCV's convention, as detected: distortion is
+ * removed here). `xyz` receives the point in the left camera frame (target units, mm);
+ * `error_px` (may be NULL) the RMS over the two images of the distance between the given pixels
+ * and the point's reprojection through the full models. Returns OK; DEGENERATE when the rays are
+ * parallel or the point is not in front of both cameras (xyz and error are then NaN);
+ * NOCONVERGE when a pixel cannot be undistorted; INVAL for NULL or non-finite input. */
+RIGCAL_API rigcal_status_t rigcal_triangulate(double xyz[3], double *error_px,
+                                              const rigcal_triangulator_t *tri,
+                                              rigcal_triangulate_method_t method,
+                                              const double uv_left[2], const double uv_right[2]);
+
+/* Triangulates `n` correspondences (uv_left, uv_right: n x 2; xyz: n x 3; error_px: n, may be
+ * NULL). A point that fails gets NaNs and is counted in `*n_failed` (may be NULL); the call
+ * still returns OK. INVAL for NULL arrays (when n > 0) or a bad method. */
+RIGCAL_API rigcal_status_t rigcal_triangulate_batch(double *xyz, double *error_px, size_t *n_failed,
+                                                    const rigcal_triangulator_t *tri,
+                                                    rigcal_triangulate_method_t method,
+                                                    const double *uv_left, const double *uv_right,
+                                                    size_t n);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif
