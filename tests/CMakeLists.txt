@@ -53,7 +53,10 @@ if(RIGCAL_BUILD_APPS)
   rigcal_add_test(render LIBS rigcal_render rigcal_imageio)
   rigcal_add_test(detect LIBS rigcal_render rigcal_imageio)
   rigcal_add_test(cli LIBS rigcal_imageio)
-  target_compile_definitions(test_cli PRIVATE RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>")
+  # A cross-built rigcal runs under the same emulator as the test itself (no binfmt_misc needed).
+  list(JOIN CMAKE_CROSSCOMPILING_EMULATOR " " rigcal_exe_prefix)
+  target_compile_definitions(test_cli PRIVATE RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>"
+                                              RIGCAL_EXE_PREFIX="${rigcal_exe_prefix}")
   add_dependencies(test_cli rigcal_cli)
   add_subdirectory(bench)
 endif()

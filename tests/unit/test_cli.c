@@ -25,7 +25,8 @@ static void run(run_t *r, const char *args)
     char outp[] = "/tmp/rigcal_cli_out_XXXXXX", errp[] = "/tmp/rigcal_cli_err_XXXXXX";
     int fo = mkstemp(outp), fe = mkstemp(errp);
     assert_true(fo >= 0 && fe >= 0);
-    snprintf(cmd, sizeof cmd, "'%s' %s >%s 2>%s </dev/null", RIGCAL_EXE, args, outp, errp);
+    snprintf(cmd, sizeof cmd, "%s '%s' %s >%s 2>%s </dev/null", RIGCAL_EXE_PREFIX, RIGCAL_EXE, args,
+             outp, errp);
     int st = system(cmd);
     assert_true(WIFEXITED(st));
     r->status = WEXITSTATUS(st);
