@@ -17,6 +17,8 @@ add_library(rigcal
   src/calib_geom.cpp
   src/calib_solve.cpp
   src/calib_global.cpp
+  src/rigfile.c
+  src/stereo_matrices.cpp
 )
 add_library(rigcal::rigcal ALIAS rigcal)
 rigcal_target_defaults(rigcal)

@@ -36,6 +36,7 @@ if(RIGCAL_BUILD_APPS) # the photos are decoded by the apps' image reader
   rigcal_add_test(real LIBS rigcal_imageio LABELS real)
 endif()
 rigcal_add_test(rigfile)
+rigcal_add_test(rig)
 rigcal_add_test(calib)
 rigcal_add_test(capture LIBS rigcal_capture)
 rigcal_add_test(replay LIBS rigcal_capture)

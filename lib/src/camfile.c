@@ -8,6 +8,7 @@
 #include <stdlib.h>
 #include <time.h>
 
+#include "camfile_internal.h"
 #include "fsyaml.h"
 
 #define CAMERA_FILE_MAX_BYTES (1u << 20)
@@ -36,41 +37,46 @@ static void copy_string(char *dst, size_t size, const fs_node_t *node)
         snprintf(dst, size, "%s", node->value);
 }
 
-static rigcal_status_t parse_tree(rigcal_camera_t *camera, rigcal_camera_info_t *info,
-                                  rigcal_file_error_t *error, const fs_node_t *root)
+rigcal_status_t camfile_read_camera(rigcal_camera_t *camera, char *msg, size_t msg_size,
+                                    const fs_node_t *root, const char *k_key, const char *d_key,
+                                    const char *model_key, int32_t width, int32_t height)
 {
-    char msg[256] = "";
     rigcal_camera_t cam;
     memset(&cam, 0, sizeof cam);
     double K[9];
     int rows = 0, cols = 0;
-    rigcal_status_t st = fs_get_matrix(K, 9, &rows, &cols, msg, sizeof msg, root, "camera_matrix");
+    rigcal_status_t st = fs_get_matrix(K, 9, &rows, &cols, msg, msg_size, root, k_key);
     if (st != RIGCAL_STATUS_OK || rows != 3 || cols != 3) {
         if (st == RIGCAL_STATUS_OK)
-            snprintf(msg, sizeof msg, "camera_matrix is %dx%d, not 3x3", rows, cols);
-        return refuse(error, RIGCAL_STATUS_FORMAT, "%s", msg);
+            snprintf(msg, msg_size, "%s is %dx%d, not 3x3", k_key, rows, cols);
+        return RIGCAL_STATUS_FORMAT;
     }
-    if (fabs(K[3]) > 1e-9 || fabs(K[6]) > 1e-9 || fabs(K[7]) > 1e-9 || fabs(K[8] - 1) > 1e-9)
-        return refuse(error, RIGCAL_STATUS_FORMAT, "%s",
-                      "camera_matrix is not [fx s cx; 0 fy cy; 0 0 1]");
+    if (fabs(K[3]) > 1e-9 || fabs(K[6]) > 1e-9 || fabs(K[7]) > 1e-9 || fabs(K[8] - 1) > 1e-9) {
+        snprintf(msg, msg_size, "%s is not [fx s cx; 0 fy cy; 0 0 1]", k_key);
+        return RIGCAL_STATUS_FORMAT;
+    }
 
     double d[14] = {0};
     int nd = 0;
-    st = fs_get_matrix(d, 14, &rows, &cols, msg, sizeof msg, root, "distortion_coefficients");
+    st = fs_get_matrix(d, 14, &rows, &cols, msg, msg_size, root, d_key);
     if (st == RIGCAL_STATUS_OK)
         nd = rows * cols;
     else if (st != RIGCAL_STATUS_NOTFOUND)
-        return refuse(error, st == RIGCAL_STATUS_RANGE ? RIGCAL_STATUS_UNSUPPORTED : st, "%s", msg);
-    if (st == RIGCAL_STATUS_OK && rows != 1 && cols != 1)
-        return refuse(error, RIGCAL_STATUS_FORMAT, "%s",
-                      "distortion_coefficients must be a row or a column");
+        return st == RIGCAL_STATUS_RANGE ? RIGCAL_STATUS_UNSUPPORTED : st;
+    if (st == RIGCAL_STATUS_OK && rows != 1 && cols != 1) {
+        snprintf(msg, msg_size, "%s must be a row or a column", d_key);
+        return RIGCAL_STATUS_FORMAT;
+    }
 
     rigcal_model_t model;
-    const fs_node_t *mn = fs_get(root, "rigcal_model");
+    const fs_node_t *mn = fs_get(root, model_key);
     if (mn) {
-        if (mn->kind != FS_SCALAR || rigcal_model_from_name(&model, mn->value) != RIGCAL_STATUS_OK)
-            return refuse(error, RIGCAL_STATUS_UNSUPPORTED, "unknown rigcal_model '%s'",
-                          mn->kind == FS_SCALAR ? mn->value : "?");
+        if (mn->kind != FS_SCALAR ||
+            rigcal_model_from_name(&model, mn->value) != RIGCAL_STATUS_OK) {
+            snprintf(msg, msg_size, "unknown %s '%s'", model_key,
+                     mn->kind == FS_SCALAR ? mn->value : "?");
+            return RIGCAL_STATUS_UNSUPPORTED;
+        }
     } else if (nd == 0) {
         model = RIGCAL_MODEL_PINHOLE;
     } else if (nd == 4 || nd == 5) {
@@ -78,20 +84,70 @@ static rigcal_status_t parse_tree(rigcal_camera_t *camera, rigcal_camera_info_t 
     } else if (nd == 8 || nd == 12 || nd == 14) {
         model = RIGCAL_MODEL_RATIONAL8;
     } else {
-        snprintf(msg, sizeof msg, "%d", nd);
-        return refuse(error, RIGCAL_STATUS_UNSUPPORTED,
-                      "%s distortion coefficients: rigcal reads 0, 4, 5 or 8", msg);
+        snprintf(msg, msg_size, "%d distortion coefficients in %s: rigcal reads 0, 4, 5 or 8", nd,
+                 d_key);
+        return RIGCAL_STATUS_UNSUPPORTED;
     }
     /* Coefficients past the model's count must be zero: dropping a non-zero term would silently
      * change the lens. */
     int keep = rigcal_model_dist_count(model);
     for (int i = keep; i < nd; i++)
-        if (d[i] != 0)
-            return refuse(error, RIGCAL_STATUS_UNSUPPORTED, "%s",
-                          "distortion terms beyond the model's (thin prism, tilt, or more than "
-                          "rigcal_model has) are not zero");
+        if (d[i] != 0) {
+            snprintf(msg, msg_size,
+                     "%s: distortion terms beyond the model's (thin prism, tilt, or more than "
+                     "%s has) are not zero",
+                     d_key, model_key);
+            return RIGCAL_STATUS_UNSUPPORTED;
+        }
+    if (rigcal_camera_init(&cam, model, width, height, K[0], K[4], K[2], K[5]) !=
+        RIGCAL_STATUS_OK) {
+        snprintf(msg, msg_size, "%s has a non-positive focal length", k_key);
+        return RIGCAL_STATUS_FORMAT;
+    }
+    cam.skew = K[1];
+    for (int i = 0; i < keep && i < nd; i++)
+        cam.dist[i] = d[i];
+    if (rigcal_camera_check(&cam) != RIGCAL_STATUS_OK) {
+        snprintf(msg, msg_size, "the camera's values in %s/%s are not valid", k_key, d_key);
+        return RIGCAL_STATUS_FORMAT;
+    }
+    *camera = cam;
+    return RIGCAL_STATUS_OK;
+}
 
-    int w = 0, h = 0;
+void camfile_created(char out[32], const char *given)
+{
+    if (given && given[0]) {
+        snprintf(out, 32, "%s", given);
+        return;
+    }
+    time_t now = time(NULL);
+    struct tm tm;
+    gmtime_r(&now, &tm);
+    strftime(out, 32, "%Y-%m-%dT%H:%M:%SZ", &tm);
+}
+
+void camfile_name_path(rigcal_file_error_t *error, const char *path)
+{
+    if (!error)
+        return;
+    char why[sizeof error->message];
+    memcpy(why, error->message, sizeof why);
+    int k = snprintf(error->message, sizeof error->message, "%s: ", path);
+    if (k >= 0 && (size_t)k < sizeof error->message)
+        strncat(error->message, why, sizeof error->message - (size_t)k - 1);
+}
+
+static rigcal_status_t parse_tree(rigcal_camera_t *camera, rigcal_camera_info_t *info,
+                                  rigcal_file_error_t *error, const fs_node_t *root)
+{
+    char msg[256] = "";
+    int w = 0, h = 0, rows = 0, cols = 0;
+    rigcal_camera_t cam;
+    rigcal_status_t st = camfile_read_camera(&cam, msg, sizeof msg, root, "camera_matrix",
+                                             "distortion_coefficients", "rigcal_model", 0, 0);
+    if (st != RIGCAL_STATUS_OK)
+        return refuse(error, st, "%s", msg);
     if (fs_get(root, "image_width") || fs_get(root, "image_height")) {
         if (fs_get_int(&w, msg, sizeof msg, root, "image_width") != RIGCAL_STATUS_OK ||
             fs_get_int(&h, msg, sizeof msg, root, "image_height") != RIGCAL_STATUS_OK)
@@ -99,14 +155,9 @@ static rigcal_status_t parse_tree(rigcal_camera_t *camera, rigcal_camera_info_t 
         if (w <= 0 || h <= 0)
             return refuse(error, RIGCAL_STATUS_FORMAT, "%s", "image size must be positive");
     }
-    if (rigcal_camera_init(&cam, model, w, h, K[0], K[4], K[2], K[5]) != RIGCAL_STATUS_OK)
-        return refuse(error, RIGCAL_STATUS_FORMAT, "%s",
-                      "camera_matrix has a non-positive focal length");
-    cam.skew = K[1];
-    for (int i = 0; i < keep && i < nd; i++)
-        cam.dist[i] = d[i];
-    if (rigcal_camera_check(&cam) != RIGCAL_STATUS_OK)
-        return refuse(error, RIGCAL_STATUS_FORMAT, "%s", "the camera's values are not valid");
+    cam.width = w;
+    cam.height = h;
+    const rigcal_model_t model = cam.model;
 
     if (info) {
         rigcal_camera_info_t in;
@@ -188,13 +239,8 @@ rigcal_status_t rigcal_camera_file_load(rigcal_camera_t *camera, rigcal_camera_i
     if (st != RIGCAL_STATUS_OK)
         return refuse(error, st, "%s", msg);
     st = rigcal_camera_file_parse(camera, info, error, text, length);
-    if (st != RIGCAL_STATUS_OK && error) {
-        char why[sizeof error->message];
-        memcpy(why, error->message, sizeof why);
-        int k = snprintf(error->message, sizeof error->message, "%s: ", path);
-        if (k >= 0 && (size_t)k < sizeof error->message)
-            strncat(error->message, why, sizeof error->message - (size_t)k - 1);
-    }
+    if (st != RIGCAL_STATUS_OK)
+        camfile_name_path(error, path);
     free(text);
     return st;
 }
@@ -237,14 +283,7 @@ rigcal_status_t rigcal_camera_file_save(rigcal_file_error_t *error, const char *
     if (info->source[0])
         fs_write_string(&w, "rigcal_source", info->source);
     char created[32];
-    if (info->created[0]) {
-        snprintf(created, sizeof created, "%s", info->created);
-    } else {
-        time_t now = time(NULL);
-        struct tm tm;
-        gmtime_r(&now, &tm);
-        strftime(created, sizeof created, "%Y-%m-%dT%H:%M:%SZ", &tm);
-    }
+    camfile_created(created, info->created);
     fs_write_string(&w, "rigcal_created", created);
     fs_writer_seal(&w);
     rigcal_status_t st = fs_writer_finish(&w);

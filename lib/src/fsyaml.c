@@ -672,7 +672,10 @@ rigcal_status_t fs_verify_seal(char *msg, size_t msg_size, const char *text, siz
     }
     memcpy(line, text + start + keylen, n - keylen);
     line[n - keylen] = '\0';
-    if (sscanf(line, "%8x%3s", &stored, tail) != 2 || strcmp(tail, "\"") || strlen(line) != 9) {
+    /* Exactly the 8 lowercase hex digits the writer prints: sscanf alone would also take "ABCD",
+     * and a flipped case bit would then pass unnoticed. */
+    if (strspn(line, "0123456789abcdef") != 8 || sscanf(line, "%8x%3s", &stored, tail) != 2 ||
+        strcmp(tail, "\"") || strlen(line) != 9) {
         set_msg(msg, msg_size, "malformed rigcal_checksum line");
         return RIGCAL_STATUS_FORMAT;
     }

@@ -119,9 +119,12 @@ RIGCAL_API rigcal_status_t rigcal_rig_derive(rigcal_rig_t *rig);
  * R2 P1 P2 Q image_width image_height rms and rigcal's extras. Without RIGCAL_RIG_PARSE_FOREIGN
  * the file must carry rigcal_format_version (UNSUPPORTED for a version other than
  * RIGCAL_RIG_FILE_VERSION) and a valid checksum line (FORMAT otherwise). Every key must be
- * present and consistent (R a rotation, E and F agreeing with K1 K2 R T within 1e-6 relative):
- * FORMAT naming the key otherwise. `info` and `error` may be NULL; `rig` is written only on
- * success. */
+ * present (`rms` may be absent: rms_px NaN; rigcal's files also need rigcal_model_left/right and
+ * rigcal_rvec, the exact rotation vector, which must agree with R) and consistent, within 1e-6
+ * relative: R, R1, R2 rotations, E = [T]x R, F = K2^-T E K1^-1 up to scale, R2 R R1^T = I, P1 P2
+ * and Q of one focal length and baseline (OpenCV's formulas). FORMAT naming the key otherwise;
+ * UNSUPPORTED for a lens model rigcal does not have. D1/D2 as in camera files. `info` and
+ * `error` may be NULL; `rig` is written only on success. */
 RIGCAL_API rigcal_status_t rigcal_rig_file_parse(rigcal_rig_t *rig, rigcal_rig_info_t *info,
                                                  rigcal_file_error_t *error, const char *text,
                                                  size_t length, uint32_t flags);
@@ -134,7 +137,9 @@ RIGCAL_API rigcal_status_t rigcal_rig_load(rigcal_rig_t *rig, rigcal_rig_info_t 
 
 /* Writes `rig` (and `info`, may be NULL) atomically (rigcal_file_write_atomic), sealed with the
  * checksum line. The derived matrices are written as they are in `rig` (call rigcal_rig_derive
- * first). INVAL for a rig whose cameras fail rigcal_camera_check or differ in size; IO. */
+ * first); `rms` is left out when rms_px is NaN. INVAL for a rig whose cameras fail
+ * rigcal_camera_check or differ in size, and for one that rigcal_rig_load would refuse (e.g.
+ * derived matrices missing or stale: message in `error`), before anything is written; IO. */
 RIGCAL_API rigcal_status_t rigcal_rig_save(rigcal_file_error_t *error, const char *path,
                                            const rigcal_rig_t *rig, const rigcal_rig_info_t *info);
 
