@@ -1,45 +1,7 @@
 /* SPDX-License-Identifier: MIT */
 /* The rigcal program's command line: help for every command, unknown options and commands refused.
  */
-#include <setjmp.h>
-#include <stdarg.h>
-#include <stddef.h>
-#include <stdint.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
-#include <sys/wait.h>
-
-#include <cmocka.h>
-
-typedef struct {
-    int status;
-    char out[65536];
-    char err[8192];
-} run_t;
-
-/* Runs `rigcal ARGS` through the shell, capturing stdout and stderr into files. */
-static void run(run_t *r, const char *args)
-{
-    char cmd[1024];
-    char outp[] = "/tmp/rigcal_cli_out_XXXXXX", errp[] = "/tmp/rigcal_cli_err_XXXXXX";
-    int fo = mkstemp(outp), fe = mkstemp(errp);
-    assert_true(fo >= 0 && fe >= 0);
-    snprintf(cmd, sizeof cmd, "'%s' %s >%s 2>%s </dev/null", RIGCAL_EXE, args, outp, errp);
-    int st = system(cmd);
-    assert_true(WIFEXITED(st));
-    r->status = WEXITSTATUS(st);
-    FILE *f = fdopen(fo, "r");
-    size_t n = fread(r->out, 1, sizeof r->out - 1, f);
-    r->out[n] = '\0';
-    fclose(f);
-    f = fdopen(fe, "r");
-    n = fread(r->err, 1, sizeof r->err - 1, f);
-    r->err[n] = '\0';
-    fclose(f);
-    remove(outp);
-    remove(errp);
-}
+#include "cli_run.h"
 
 /* The command names listed under "commands:" in `rigcal --help`. */
 static int list_commands(char names[][32], int max)
