@@ -36,6 +36,7 @@ if(RIGCAL_BUILD_APPS) # the photos are decoded by the apps' image reader
   rigcal_add_test(real LIBS rigcal_imageio LABELS real)
 endif()
 rigcal_add_test(rigfile)
+rigcal_add_test(rig)
 rigcal_add_test(calib)
 rigcal_add_test(capture LIBS rigcal_capture)
 rigcal_add_test(replay LIBS rigcal_capture)
@@ -52,12 +53,17 @@ if(RIGCAL_BUILD_APPS)
   rigcal_add_test(imageio LIBS rigcal_imageio)
   rigcal_add_test(render LIBS rigcal_render rigcal_imageio)
   rigcal_add_test(detect LIBS rigcal_render rigcal_imageio)
-  rigcal_add_test(cli LIBS rigcal_imageio)
-  # A cross-built rigcal runs under the same emulator as the test itself (no binfmt_misc needed).
+  # Tests that run the rigcal program: a cross-built rigcal runs under the test's own emulator
+  # (no binfmt_misc needed). rigcal_cli_test(NAME [rigcal_add_test arguments...]).
   list(JOIN CMAKE_CROSSCOMPILING_EMULATOR " " rigcal_exe_prefix)
-  target_compile_definitions(test_cli PRIVATE RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>"
-                                              RIGCAL_EXE_PREFIX="${rigcal_exe_prefix}")
-  add_dependencies(test_cli rigcal_cli)
+  function(rigcal_cli_test name)
+    rigcal_add_test(${name} ${ARGN})
+    target_compile_definitions(test_${name} PRIVATE RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>"
+                                                    RIGCAL_EXE_PREFIX="${rigcal_exe_prefix}")
+    add_dependencies(test_${name} rigcal_cli)
+  endfunction()
+  rigcal_cli_test(cli LIBS rigcal_imageio)
+  rigcal_cli_test(cli_rig)
   add_subdirectory(bench)
 endif()
 
