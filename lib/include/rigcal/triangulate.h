@@ -16,11 +16,17 @@ extern "C" {
 
 typedef enum {
     /* Linear least squares (the seed paper's method): the homogeneous DLT system of both
-     * cameras' projection rows in normalised undistorted coordinates, smallest singular vector. */
+     * cameras' projection rows in normalised undistorted coordinates, smallest singular vector
+     * (the homogeneous coordinate in baseline units, so the result does not depend on the
+     * target's units). */
     RIGCAL_TRIANGULATE_LINEAR = 0,
     /* Optimal under Gaussian image noise: Lindstrom's two-iteration correction of the
      * correspondence onto the epipolar constraint ("Triangulation made easy", CVPR 2010,
-     * niter2), then exact intersection. Never worse than LINEAR in reprojection error. */
+     * niter2), then exact intersection. The correction is measured in pixels, not normalised
+     * units: niter2 runs on the constraint written in each image's pixel displacement
+     * (exactly the pixel fundamental matrix for undistorted cameras; with distortion the
+     * undistortion's Jacobian at the measured pixel), so fx != fy and unequal cameras are
+     * weighted as the pixel error is. Never worse than LINEAR in reprojection error. */
     RIGCAL_TRIANGULATE_OPTIMAL = 1,
     /* The midpoint of the common perpendicular of the two rays. */
     RIGCAL_TRIANGULATE_MIDPOINT = 2,
@@ -36,8 +42,10 @@ typedef struct {
     int32_t distorted;   /* nonzero: either camera has distortion */
 } rigcal_triangulator_t;
 
-/* Prepares `tri` from `rig`. INVAL for a bad rig (cameras failing rigcal_camera_check),
- * DEGENERATE for a zero baseline. */
+/* Prepares `tri` from `rig` (its cameras and rt_right_left; the derived matrices are not used,
+ * E is computed afresh). INVAL for NULL, a bad rig (cameras failing rigcal_camera_check, a
+ * non-finite pose), DEGENERATE for a zero baseline (|t| <= 1e-12); `tri` is written only on
+ * success. */
 RIGCAL_API rigcal_status_t rigcal_triangulator_init(rigcal_triangulator_t *tri,
                                                     const rigcal_rig_t *rig);
 
@@ -45,8 +53,11 @@ RIGCAL_API rigcal_status_t rigcal_triangulator_init(rigcal_triangulator_t *tri,
  * removed here). `xyz` receives the point in the left camera frame (target units, mm);
  * `error_px` (may be NULL) the RMS over the two images of the distance between the given pixels
  * and the point's reprojection through the full models. Returns OK; DEGENERATE when the rays are
- * parallel or the point is not in front of both cameras (xyz and error are then NaN);
- * NOCONVERGE when a pixel cannot be undistorted; INVAL for NULL or non-finite input. */
+ * parallel (an angle below 1e-9 rad: beyond 1e9 baselines) or the point is not in front of both
+ * cameras (Z > 0 in each; also if it cannot be reprojected); NOCONVERGE when a pixel cannot be
+ * undistorted (rigcal_camera_unproject); INVAL for NULL or non-finite input or a bad method.
+ * On any failure xyz (when not NULL) and the error are NaN. No allocation; `tri` is only
+ * read, so threads may share it. */
 RIGCAL_API rigcal_status_t rigcal_triangulate(double xyz[3], double *error_px,
                                               const rigcal_triangulator_t *tri,
                                               rigcal_triangulate_method_t method,

@@ -1,0 +1,484 @@
+/* SPDX-License-Identifier: MIT */
+/* Onboard triangulation: undistortion, linear (DLT), optimal (Lindstrom niter2) and midpoint. */
+#include "rigcal/triangulate.h"
+
+#include <float.h>
+#include <math.h>
+#include <string.h>
+
+/* Rays closer to parallel than this (sine of the angle between them) meet, if at all, beyond
+ * 1e9 baselines: no depth can be told there, so the point is DEGENERATE. */
+#define PARALLEL_SIN 1e-9
+
+/* A baseline this short (target units) is zero: the two cameras see along the same rays. */
+#define MIN_BASELINE 1e-12
+
+/* Inverse iteration for the DLT's smallest singular vector stops when the unit vector moves less
+ * than this, or after this many steps (each shrinks the other components by (s4/s3)^2). */
+#define DLT_TOL 1e-15
+#define DLT_MAX_STEPS 64
+
+static int all_finite(const double *v, int n)
+{
+    for (int i = 0; i < n; ++i) {
+        if (!isfinite(v[i]))
+            return 0;
+    }
+    return 1;
+}
+
+rigcal_status_t rigcal_triangulator_init(rigcal_triangulator_t *tri, const rigcal_rig_t *rig)
+{
+    if (!tri || !rig)
+        return RIGCAL_STATUS_INVAL;
+    if (rigcal_camera_check(&rig->left) != RIGCAL_STATUS_OK ||
+        rigcal_camera_check(&rig->right) != RIGCAL_STATUS_OK || !all_finite(rig->rt_right_left, 6))
+        return RIGCAL_STATUS_INVAL;
+    const double *t = rig->rt_right_left + 3;
+    if (!(sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2]) > MIN_BASELINE))
+        return RIGCAL_STATUS_DEGENERATE;
+    rigcal_triangulator_t out;
+    memset(&out, 0, sizeof out);
+    out.left = rig->left;
+    out.right = rig->right;
+    memcpy(out.rt_right_left, rig->rt_right_left, sizeof out.rt_right_left);
+    rigcal_rotation_from_rvec(out.rotation, NULL, rig->rt_right_left);
+    /* E = [t]x R, so that x_r^T E x_l = 0 for normalised homogeneous points (t in target units,
+     * like OpenCV's stereoCalibrate E). */
+    const double *r = out.rotation;
+    for (int j = 0; j < 3; ++j) {
+        out.essential[0 + j] = -t[2] * r[3 + j] + t[1] * r[6 + j];
+        out.essential[3 + j] = t[2] * r[0 + j] - t[0] * r[6 + j];
+        out.essential[6 + j] = -t[1] * r[0 + j] + t[0] * r[3 + j];
+    }
+    for (int i = 0; i < 8; ++i)
+        out.distorted |= rig->left.dist[i] != 0.0 || rig->right.dist[i] != 0.0;
+    *tri = out;
+    return RIGCAL_STATUS_OK;
+}
+
+/* ---- Small vector helpers -------------------------------------------------------------------- */
+
+static double dot3(const double a[3], const double b[3])
+{
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+}
+
+static void cross3(double out[3], const double a[3], const double b[3])
+{
+    out[0] = a[1] * b[2] - a[2] * b[1];
+    out[1] = a[2] * b[0] - a[0] * b[2];
+    out[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+/* out = R^T v */
+static void mul_rt(double out[3], const double r[9], const double v[3])
+{
+    out[0] = r[0] * v[0] + r[3] * v[1] + r[6] * v[2];
+    out[1] = r[1] * v[0] + r[4] * v[1] + r[7] * v[2];
+    out[2] = r[2] * v[0] + r[5] * v[1] + r[8] * v[2];
+}
+
+/* out = R v */
+static void mul_r(double out[3], const double r[9], const double v[3])
+{
+    out[0] = r[0] * v[0] + r[1] * v[1] + r[2] * v[2];
+    out[1] = r[3] * v[0] + r[4] * v[1] + r[5] * v[2];
+    out[2] = r[6] * v[0] + r[7] * v[1] + r[8] * v[2];
+}
+
+/* out = R v + t */
+static void transform(double out[3], const double r[9], const double t[3], const double v[3])
+{
+    out[0] = r[0] * v[0] + r[1] * v[1] + r[2] * v[2] + t[0];
+    out[1] = r[3] * v[0] + r[4] * v[1] + r[5] * v[2] + t[1];
+    out[2] = r[6] * v[0] + r[7] * v[1] + r[8] * v[2] + t[2];
+}
+
+/* ---- Pixels to normalised coordinates and back ----------------------------------------------- */
+
+/* Normalised undistorted coordinates of a pixel and, if `d_uv` is not NULL, their derivative with
+ * respect to the pixel (row-major 2x2). Without distortion the pinhole is inverted here, the
+ * same arithmetic as rigcal_camera_unproject, without its checks and Newton iteration. */
+static rigcal_status_t normalise(double xy[2], double d_uv[4], const rigcal_camera_t *c,
+                                 int distorted, const double uv[2])
+{
+    if (distorted)
+        return rigcal_camera_unproject(xy, d_uv, c, uv);
+    xy[1] = (uv[1] - c->cy) / c->fy;
+    xy[0] = (uv[0] - c->cx - c->skew * xy[1]) / c->fx;
+    if (d_uv) {
+        d_uv[0] = 1 / c->fx;
+        d_uv[1] = -c->skew / (c->fx * c->fy);
+        d_uv[2] = 0;
+        d_uv[3] = 1 / c->fy;
+    }
+    return RIGCAL_STATUS_OK;
+}
+
+/* Squared pixel distance between `uv` and the projection of camera-frame point `p` (Z > 0). */
+static rigcal_status_t reprojection_sq(double *err2, const rigcal_camera_t *c, int distorted,
+                                       const double p[3], const double uv[2])
+{
+    double q[2];
+    if (distorted) {
+        rigcal_status_t st = rigcal_camera_project(q, NULL, NULL, c, p);
+        if (st != RIGCAL_STATUS_OK)
+            return st;
+    } else {
+        const double n[2] = {p[0] / p[2], p[1] / p[2]};
+        rigcal_camera_pinhole(q, c, n);
+    }
+    const double du = q[0] - uv[0], dv = q[1] - uv[1];
+    *err2 = du * du + dv * dv;
+    return isfinite(*err2) ? RIGCAL_STATUS_OK : RIGCAL_STATUS_DEGENERATE;
+}
+
+/* Nonzero when rays along d1 and d2 are parallel to within PARALLEL_SIN. */
+static int rays_parallel(const double d1[3], const double d2[3])
+{
+    double c[3];
+    cross3(c, d1, d2);
+    return !(dot3(c, c) > PARALLEL_SIN * PARALLEL_SIN * dot3(d1, d1) * dot3(d2, d2));
+}
+
+/* ---- LINEAR: the DLT system's smallest singular vector ----------------------------------------
+ * A (4x4) holds the rows x1 P1_3 - P1_1, y1 P1_3 - P1_2, x2 P2_3 - P2_1, y2 P2_3 - P2_2 of
+ * P1 = [I | 0], P2 = [R | t/|t|] (Hartley & Zisserman, 12.2), the fourth homogeneous coordinate
+ * in baseline units so the system's conditioning does not depend on the target's units. The
+ * smallest right singular vector of A is the dominant eigenvector of (A^T A)^-1 = C C^T / det^2,
+ * C = adj(A). For exact data A is singular and every column of C is that vector (C = sigma1
+ * sigma2 sigma3 v4 u4^T); with noise a column carries the other vectors at relative size
+ * sigma4/sigma_i, and each inverse-iteration step v <- C C^T v shrinks them by (sigma4/sigma_i)^2,
+ * so a few steps reach rounding level. No square roots of A^T A's eigenvalues, no SVD sweeps. */
+static rigcal_status_t solve_linear(double xyz[3], const rigcal_triangulator_t *tri,
+                                    const double x1[2], const double x2[2])
+{
+    const double *r = tri->rotation, *tm = tri->rt_right_left + 3;
+    const double baseline = sqrt(dot3(tm, tm));
+    const double t[3] = {tm[0] / baseline, tm[1] / baseline, tm[2] / baseline};
+    /* Rows 0 and 1 are (-1, 0, x1, 0) and (0, -1, y1, 0); rows 2 and 3 follow. The adjugate is
+     * Eberly's Laplace expansion by 2x2 minors ("The Laplace Expansion Theorem", Geometric Tools,
+     * 2008); rows 0 and 1's minors are 1, -y1, 0, x1, 0, 0. */
+    double a2[4], a3[4];
+    for (int j = 0; j < 3; ++j) {
+        a2[j] = x2[0] * r[6 + j] - r[j];
+        a3[j] = x2[1] * r[6 + j] - r[3 + j];
+    }
+    a2[3] = x2[0] * t[2] - t[0];
+    a3[3] = x2[1] * t[2] - t[1];
+    const double c5 = a2[2] * a3[3] - a3[2] * a2[3];
+    const double c4 = a2[1] * a3[3] - a3[1] * a2[3];
+    const double c3 = a2[1] * a3[2] - a3[1] * a2[2];
+    const double c2 = a2[0] * a3[3] - a3[0] * a2[3];
+    const double c1 = a2[0] * a3[2] - a3[0] * a2[2];
+    const double c0 = a2[0] * a3[1] - a3[0] * a2[1];
+    /* C = adj(A), row-major: Eberly's cofactors with a00 = a11 = -1, a02 = x1, a12 = y1 and the
+     * other entries of rows 0 and 1 zero. */
+    const double x = x1[0], y = x1[1];
+    const double cm[16] = {
+        -c5 - y * c4,
+        x * c4,
+        a3[3] * x,
+        -a2[3] * x,
+        y * c2,
+        -c5 - x * c2,
+        a3[3] * y,
+        -a2[3] * y,
+        c2,
+        c4,
+        a3[3],
+        -a2[3],
+        -c1 - y * c0,
+        -c3 + x * c0,
+        -a3[0] * x - a3[1] * y - a3[2],
+        a2[0] * x + a2[1] * y + a2[2],
+    };
+    /* Start from C's largest column. */
+    int best = 0;
+    double best_n2 = -1;
+    for (int j = 0; j < 4; ++j) {
+        const double n2 =
+            cm[j] * cm[j] + cm[4 + j] * cm[4 + j] + cm[8 + j] * cm[8 + j] + cm[12 + j] * cm[12 + j];
+        if (n2 > best_n2) {
+            best_n2 = n2;
+            best = j;
+        }
+    }
+    if (!(best_n2 > 0) || !isfinite(best_n2))
+        return RIGCAL_STATUS_DEGENERATE; /* A of rank 2 or less: no unique solution */
+    double v[4];
+    double inv = 1 / sqrt(best_n2);
+    for (int i = 0; i < 4; ++i)
+        v[i] = cm[4 * i + best] * inv;
+    for (int step = 0; step < DLT_MAX_STEPS; ++step) {
+        double w[4], u[4];
+        for (int j = 0; j < 4; ++j)
+            w[j] = cm[j] * v[0] + cm[4 + j] * v[1] + cm[8 + j] * v[2] + cm[12 + j] * v[3];
+        for (int i = 0; i < 4; ++i)
+            u[i] = cm[4 * i] * w[0] + cm[4 * i + 1] * w[1] + cm[4 * i + 2] * w[2] +
+                   cm[4 * i + 3] * w[3];
+        const double n2 = u[0] * u[0] + u[1] * u[1] + u[2] * u[2] + u[3] * u[3];
+        if (!(n2 > 0) || !isfinite(n2))
+            break;
+        inv = 1 / sqrt(n2);
+        /* The eigenvector's sign is free; C C^T is positive semi-definite, so u keeps v's. */
+        double change = 0;
+        for (int i = 0; i < 4; ++i) {
+            u[i] *= inv;
+            change = fmax(change, fabs(u[i] - v[i]));
+            v[i] = u[i];
+        }
+        if (change <= DLT_TOL)
+            break;
+    }
+    /* A finite point needs W != 0; W of the wrong sign puts it behind the cameras (caught by the
+     * caller's depth test once the sign is fixed here). */
+    if (v[3] < 0) {
+        for (int i = 0; i < 4; ++i)
+            v[i] = -v[i];
+    }
+    const double nx = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+    if (!(v[3] > PARALLEL_SIN * nx))
+        return RIGCAL_STATUS_DEGENERATE;
+    const double scale = baseline / v[3];
+    xyz[0] = v[0] * scale;
+    xyz[1] = v[1] * scale;
+    xyz[2] = v[2] * scale;
+    return RIGCAL_STATUS_OK;
+}
+
+/* ---- OPTIMAL: Lindstrom's niter2 in a pixel metric --------------------------------------------
+ * Optimal triangulation minimises the squared pixel distances of the two corrected points under
+ * the epipolar constraint. Lindstrom's niter2 ("Triangulation made easy", CVPR 2010, listing 3)
+ * solves that for any bilinear constraint x^T F x' = 0 in the metric of the coordinates it is
+ * given, so it runs here in pixel units, not in normalised ones (where fx != fy, or different
+ * focal lengths left and right, would weight the two axes and the two images wrongly). Each
+ * image's normalised point is written as an affine function of the pixel displacement d from the
+ * measured pixel, x = x0 + D d, D = d(x', y')/d(u, v) (the pinhole's K^-1 block, and with
+ * distortion the undistortion's Jacobian at the measured pixel). Then x_r^T E x_l = 0 becomes
+ * [d_r 1] F [d_l 1]^T = 0 with F = T_r^T E T_l, T = [D x0; 0 1], the measured point is d = 0,
+ * and niter2's corrections are pixel displacements. Without distortion this is exactly niter2
+ * on the pixel fundamental matrix; with distortion, the lens's change of scale across a
+ * correction (a fraction of a pixel) is the only approximation. The corrected points satisfy
+ * the constraint and are intersected exactly. */
+static rigcal_status_t solve_optimal(double xyz[3], const rigcal_triangulator_t *tri,
+                                     const double x1[2], const double d1[4], const double x2[2],
+                                     const double d2[4])
+{
+    const double *e = tri->essential, *r = tri->rotation, *t = tri->rt_right_left + 3;
+    const double h1[3] = {x1[0], x1[1], 1}, h2[3] = {x2[0], x2[1], 1};
+    double el[3], er[3]; /* E x_l, E^T x_r */
+    for (int i = 0; i < 3; ++i) {
+        el[i] = e[3 * i] * h1[0] + e[3 * i + 1] * h1[1] + e[3 * i + 2];
+        er[i] = e[i] * h2[0] + e[3 + i] * h2[1] + e[6 + i];
+    }
+    /* In niter2's notation x is the right point and x' the left: n = S F x', n' = S F^T x,
+     * F~ = S F S^T, c = x^T F x' at d = 0. */
+    const double c = dot3(h2, el);
+    double n[2] = {d2[0] * el[0] + d2[2] * el[1], d2[1] * el[0] + d2[3] * el[1]};
+    double np[2] = {d1[0] * er[0] + d1[2] * er[1], d1[1] * er[0] + d1[3] * er[1]};
+    /* F~ = D_r^T E22 D_l. */
+    double ed[4];
+    for (int i = 0; i < 2; ++i) {
+        ed[2 * i] = e[3 * i] * d1[0] + e[3 * i + 1] * d1[2];
+        ed[2 * i + 1] = e[3 * i] * d1[1] + e[3 * i + 1] * d1[3];
+    }
+    const double f[4] = {d2[0] * ed[0] + d2[2] * ed[2], d2[0] * ed[1] + d2[2] * ed[3],
+                         d2[1] * ed[0] + d2[3] * ed[2], d2[1] * ed[1] + d2[3] * ed[3]};
+    const double a = n[0] * (f[0] * np[0] + f[1] * np[1]) + n[1] * (f[2] * np[0] + f[3] * np[1]);
+    const double b = 0.5 * (n[0] * n[0] + n[1] * n[1] + np[0] * np[0] + np[1] * np[1]);
+    const double disc = b * b - a * c;
+    if (!(b > 0) || !(disc >= 0))
+        return RIGCAL_STATUS_DEGENERATE; /* both points at their epipoles */
+    const double d = sqrt(disc);
+    double lambda = c / (b + d);
+    double dx[2] = {lambda * n[0], lambda * n[1]}, dxp[2] = {lambda * np[0], lambda * np[1]};
+    n[0] -= f[0] * dxp[0] + f[1] * dxp[1];
+    n[1] -= f[2] * dxp[0] + f[3] * dxp[1];
+    np[0] -= f[0] * dx[0] + f[2] * dx[1];
+    np[1] -= f[1] * dx[0] + f[3] * dx[1];
+    lambda *= 2 * d / (n[0] * n[0] + n[1] * n[1] + np[0] * np[0] + np[1] * np[1]);
+    dx[0] = lambda * n[0];
+    dx[1] = lambda * n[1];
+    dxp[0] = lambda * np[0];
+    dxp[1] = lambda * np[1];
+    /* Corrected normalised points: x0 - D (pixel correction). */
+    const double q1[3] = {x1[0] - (d1[0] * dxp[0] + d1[1] * dxp[1]),
+                          x1[1] - (d1[2] * dxp[0] + d1[3] * dxp[1]), 1};
+    const double q2[3] = {x2[0] - (d2[0] * dx[0] + d2[1] * dx[1]),
+                          x2[1] - (d2[2] * dx[0] + d2[3] * dx[1]), 1};
+    if (!all_finite(q1, 2) || !all_finite(q2, 2))
+        return RIGCAL_STATUS_DEGENERATE;
+    /* s_r q_r = s_l R q_l + t; crossing with q_r: s_l (q_r x R q_l) = -(q_r x t). */
+    double rq1[3], z[3], qt[3];
+    mul_r(rq1, r, q1);
+    cross3(z, q2, rq1);
+    cross3(qt, q2, t);
+    const double zz = dot3(z, z);
+    if (!(zz > PARALLEL_SIN * PARALLEL_SIN * dot3(q1, q1) * dot3(q2, q2)))
+        return RIGCAL_STATUS_DEGENERATE;
+    const double s = -dot3(z, qt) / zz;
+    xyz[0] = s * q1[0];
+    xyz[1] = s * q1[1];
+    xyz[2] = s;
+    return RIGCAL_STATUS_OK;
+}
+
+/* ---- MIDPOINT -----------------------------------------------------------------------------------
+ * The left ray s1 x_l from the origin, the right ray c + s2 R^T x_r from the right camera's
+ * centre c = -R^T t; the closest points of the two lines (Hartley & Sturm, "Triangulation",
+ * 1997, section 5.3) and their midpoint. */
+static rigcal_status_t solve_midpoint(double xyz[3], const rigcal_triangulator_t *tri,
+                                      const double x1[2], const double x2[2])
+{
+    const double *r = tri->rotation, *t = tri->rt_right_left + 3;
+    const double h1[3] = {x1[0], x1[1], 1}, h2[3] = {x2[0], x2[1], 1};
+    double d2[3], c[3];
+    mul_rt(d2, r, h2);
+    mul_rt(c, r, t);
+    c[0] = -c[0];
+    c[1] = -c[1];
+    c[2] = -c[2];
+    /* Minimise |s1 d1 - c - s2 d2|^2: the 2x2 normal equations. */
+    const double a = dot3(h1, h1), b = dot3(h1, d2), cc = dot3(d2, d2);
+    const double p = dot3(h1, c), q = dot3(d2, c);
+    const double den = a * cc - b * b;
+    if (!(den > PARALLEL_SIN * PARALLEL_SIN * a * cc))
+        return RIGCAL_STATUS_DEGENERATE;
+    const double s1 = (cc * p - b * q) / den, s2 = (b * p - a * q) / den;
+    for (int i = 0; i < 3; ++i)
+        xyz[i] = 0.5 * (s1 * h1[i] + c[i] + s2 * d2[i]);
+    return RIGCAL_STATUS_OK;
+}
+
+/* ---- One correspondence ---------------------------------------------------------------------- */
+
+static void set_nan(double xyz[3], double *error_px)
+{
+    xyz[0] = xyz[1] = xyz[2] = NAN;
+    if (error_px)
+        *error_px = NAN;
+}
+
+/* Everything but the argument checks of rigcal_triangulate (shared with the batch, so the two
+ * give the same bits). Inlined into the batch's loop per method. */
+static inline rigcal_status_t triangulate_one(double xyz[3], double *error_px,
+                                              const rigcal_triangulator_t *tri,
+                                              rigcal_triangulate_method_t method,
+                                              const double uv_l[2], const double uv_r[2])
+{
+    if (!isfinite(uv_l[0]) || !isfinite(uv_l[1]) || !isfinite(uv_r[0]) || !isfinite(uv_r[1])) {
+        set_nan(xyz, error_px);
+        return RIGCAL_STATUS_INVAL;
+    }
+    const int distorted = tri->distorted != 0;
+    const int want_d = method == RIGCAL_TRIANGULATE_OPTIMAL;
+    double x1[2], x2[2], d1[4], d2[4];
+    rigcal_status_t st = normalise(x1, want_d ? d1 : NULL, &tri->left, distorted, uv_l);
+    if (st == RIGCAL_STATUS_OK)
+        st = normalise(x2, want_d ? d2 : NULL, &tri->right, distorted, uv_r);
+    if (st != RIGCAL_STATUS_OK) {
+        set_nan(xyz, error_px);
+        return st == RIGCAL_STATUS_INVAL ? RIGCAL_STATUS_INVAL : RIGCAL_STATUS_NOCONVERGE;
+    }
+    double ray_r[3];
+    const double h1[3] = {x1[0], x1[1], 1}, h2[3] = {x2[0], x2[1], 1};
+    mul_rt(ray_r, tri->rotation, h2);
+    if (rays_parallel(h1, ray_r)) {
+        set_nan(xyz, error_px);
+        return RIGCAL_STATUS_DEGENERATE;
+    }
+    double p[3];
+    switch (method) {
+    case RIGCAL_TRIANGULATE_LINEAR:
+        st = solve_linear(p, tri, x1, x2);
+        break;
+    case RIGCAL_TRIANGULATE_OPTIMAL:
+        st = solve_optimal(p, tri, x1, d1, x2, d2);
+        break;
+    case RIGCAL_TRIANGULATE_MIDPOINT:
+        st = solve_midpoint(p, tri, x1, x2);
+        break;
+    default:
+        st = RIGCAL_STATUS_INVAL;
+        break;
+    }
+    double pr[3];
+    if (st == RIGCAL_STATUS_OK) {
+        transform(pr, tri->rotation, tri->rt_right_left + 3, p);
+        /* In front of both cameras (NaN fails too). */
+        if (!(p[2] > 0) || !(pr[2] > 0) || !all_finite(p, 3))
+            st = RIGCAL_STATUS_DEGENERATE;
+    }
+    double e1 = 0, e2 = 0;
+    if (st == RIGCAL_STATUS_OK && error_px) {
+        st = reprojection_sq(&e1, &tri->left, distorted, p, uv_l);
+        if (st == RIGCAL_STATUS_OK)
+            st = reprojection_sq(&e2, &tri->right, distorted, pr, uv_r);
+        if (st != RIGCAL_STATUS_OK)
+            st = RIGCAL_STATUS_DEGENERATE;
+    }
+    if (st != RIGCAL_STATUS_OK) {
+        set_nan(xyz, error_px);
+        return st;
+    }
+    xyz[0] = p[0];
+    xyz[1] = p[1];
+    xyz[2] = p[2];
+    if (error_px)
+        *error_px = sqrt(0.5 * (e1 + e2));
+    return RIGCAL_STATUS_OK;
+}
+
+static int method_is_valid(rigcal_triangulate_method_t method)
+{
+    return method == RIGCAL_TRIANGULATE_LINEAR || method == RIGCAL_TRIANGULATE_OPTIMAL ||
+           method == RIGCAL_TRIANGULATE_MIDPOINT;
+}
+
+rigcal_status_t rigcal_triangulate(double xyz[3], double *error_px,
+                                   const rigcal_triangulator_t *tri,
+                                   rigcal_triangulate_method_t method, const double uv_left[2],
+                                   const double uv_right[2])
+{
+    if (!xyz)
+        return RIGCAL_STATUS_INVAL;
+    if (!tri || !uv_left || !uv_right || !method_is_valid(method)) {
+        set_nan(xyz, error_px);
+        return RIGCAL_STATUS_INVAL;
+    }
+    return triangulate_one(xyz, error_px, tri, method, uv_left, uv_right);
+}
+
+/* The batch loop for one method, so the per-point code is specialised for it. */
+#define BATCH_LOOP(METHOD)                                                                         \
+    for (size_t i = 0; i < n; ++i) {                                                               \
+        if (triangulate_one(xyz + 3 * i, error_px ? error_px + i : NULL, tri, METHOD,              \
+                            uv_left + 2 * i, uv_right + 2 * i) != RIGCAL_STATUS_OK)                \
+            ++failed;                                                                              \
+    }
+
+rigcal_status_t rigcal_triangulate_batch(double *xyz, double *error_px, size_t *n_failed,
+                                         const rigcal_triangulator_t *tri,
+                                         rigcal_triangulate_method_t method, const double *uv_left,
+                                         const double *uv_right, size_t n)
+{
+    if (!tri || !method_is_valid(method) || (n > 0 && (!xyz || !uv_left || !uv_right)))
+        return RIGCAL_STATUS_INVAL;
+    size_t failed = 0;
+    switch (method) {
+    case RIGCAL_TRIANGULATE_LINEAR:
+        BATCH_LOOP(RIGCAL_TRIANGULATE_LINEAR)
+        break;
+    case RIGCAL_TRIANGULATE_OPTIMAL:
+        BATCH_LOOP(RIGCAL_TRIANGULATE_OPTIMAL)
+        break;
+    case RIGCAL_TRIANGULATE_MIDPOINT:
+        BATCH_LOOP(RIGCAL_TRIANGULATE_MIDPOINT)
+        break;
+    }
+    if (n_failed)
+        *n_failed = failed;
+    return RIGCAL_STATUS_OK;
+}

@@ -1,0 +1,475 @@
+/* SPDX-License-Identifier: MIT */
+/* Triangulation: exact recovery, optimal vs linear, degenerate input, batch vs single calls. */
+#include <setjmp.h>
+#include <stdarg.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#include <cmocka.h>
+
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "rigcal/triangulate.h"
+
+#define W 1280
+#define H 960
+
+static const rigcal_triangulate_method_t methods[] = {
+    RIGCAL_TRIANGULATE_LINEAR, RIGCAL_TRIANGULATE_OPTIMAL, RIGCAL_TRIANGULATE_MIDPOINT};
+static const char *const method_names[] = {"linear", "optimal", "midpoint"};
+#define N_METHODS 3
+static const char *const rig_names[] = {"pinhole", "distorted", "rectified"};
+
+/* ---- helpers ----------------------------------------------------------------------------- */
+
+/* xorshift64* (Vigna 2016): a fixed seed per test, so failures reproduce and nothing flakes. */
+typedef struct {
+    uint64_t s;
+} rng_t;
+
+static double rng_uniform(rng_t *rng, double lo, double hi)
+{
+    rng->s ^= rng->s >> 12;
+    rng->s ^= rng->s << 25;
+    rng->s ^= rng->s >> 27;
+    uint64_t x = rng->s * 0x2545F4914F6CDD1DULL;
+    return lo + (hi - lo) * ((double)(x >> 11) * 0x1.0p-53);
+}
+
+/* Box-Muller. */
+static double rng_gauss(rng_t *rng)
+{
+    double u = rng_uniform(rng, 0x1.0p-53, 1), v = rng_uniform(rng, 0, 1);
+    return sqrt(-2 * log(u)) * cos(2 * 3.14159265358979323846 * v);
+}
+
+/* Kinds of rig besides 0 (pinhole) and 1 (distorted). */
+#define RECTIFIED 2
+
+/* Two identical pinhole cameras with fx = fy side by side, 120 mm apart, no rotation: both
+ * depths are equal, so the linear method's algebraic error is nearly the pixel error and LINEAR
+ * comes closest to OPTIMAL. */
+static rigcal_rig_t make_rectified_rig(void)
+{
+    rigcal_rig_t rig;
+    memset(&rig, 0, sizeof rig);
+    assert_int_equal(
+        rigcal_camera_init(&rig.left, RIGCAL_MODEL_PINHOLE, W, H, 1100, 1100, 639.5, 479.5),
+        RIGCAL_STATUS_OK);
+    rig.right = rig.left;
+    rig.rt_right_left[3] = -120;
+    return rig;
+}
+
+/* The rig every test uses: 1280x960, baseline about 120 mm along -x with a small rotation, two
+ * different cameras with fx != fy (so a pixel metric differs from a normalised one); with
+ * `distorted`, barrel lenses with decentring terms. */
+static rigcal_rig_t make_rig(int distorted)
+{
+    if (distorted == RECTIFIED)
+        return make_rectified_rig();
+    rigcal_rig_t rig;
+    memset(&rig, 0, sizeof rig);
+    const rigcal_model_t model = distorted ? RIGCAL_MODEL_BROWN5 : RIGCAL_MODEL_PINHOLE;
+    assert_int_equal(rigcal_camera_init(&rig.left, model, W, H, 1100, 1080, 641.5, 478.25),
+                     RIGCAL_STATUS_OK);
+    assert_int_equal(rigcal_camera_init(&rig.right, model, W, H, 1180, 1195, 632.0, 486.5),
+                     RIGCAL_STATUS_OK);
+    rig.left.skew = 0.4;
+    if (distorted) {
+        const double dl[5] = {-0.25, 0.08, 0.0012, -0.0007, -0.01};
+        const double dr[5] = {-0.18, 0.05, -0.0009, 0.0004, 0.005};
+        memcpy(rig.left.dist, dl, sizeof dl);
+        memcpy(rig.right.dist, dr, sizeof dr);
+    }
+    const double rt[6] = {0.012, -0.045, 0.006, -119.5, 1.8, -2.4};
+    memcpy(rig.rt_right_left, rt, sizeof rt);
+    return rig;
+}
+
+static rigcal_triangulator_t make_tri(int distorted)
+{
+    rigcal_rig_t rig = make_rig(distorted);
+    rigcal_triangulator_t tri;
+    assert_int_equal(rigcal_triangulator_init(&tri, &rig), RIGCAL_STATUS_OK);
+    assert_int_equal(tri.distorted != 0, distorted == 1);
+    return tri;
+}
+
+/* A random point 0.3-3 m in front of the rig that both cameras see inside their images, and its
+ * exact pixels. */
+static void random_point(double xyz[3], double uv_l[2], double uv_r[2], rng_t *rng,
+                         const rigcal_triangulator_t *tri)
+{
+    for (;;) {
+        const double z = rng_uniform(rng, 300, 3000);
+        xyz[0] = z * rng_uniform(rng, -0.5, 0.5);
+        xyz[1] = z * rng_uniform(rng, -0.4, 0.4);
+        xyz[2] = z;
+        double pr[3];
+        rigcal_pose_transform(pr, NULL, NULL, tri->rt_right_left, xyz);
+        if (rigcal_camera_project(uv_l, NULL, NULL, &tri->left, xyz) != RIGCAL_STATUS_OK ||
+            rigcal_camera_project(uv_r, NULL, NULL, &tri->right, pr) != RIGCAL_STATUS_OK)
+            continue;
+        if (uv_l[0] >= 0 && uv_l[0] <= W - 1 && uv_l[1] >= 0 && uv_l[1] <= H - 1 && uv_r[0] >= 0 &&
+            uv_r[0] <= W - 1 && uv_r[1] >= 0 && uv_r[1] <= H - 1)
+            return;
+    }
+}
+
+/* Pixels of the direction `dir` (a point at infinity) in both cameras: parallel rays. */
+static void direction_pixels(double uv_l[2], double uv_r[2], const rigcal_triangulator_t *tri,
+                             const double dir[3])
+{
+    const double rot[6] = {
+        tri->rt_right_left[0], tri->rt_right_left[1], tri->rt_right_left[2], 0, 0, 0};
+    double dr[3];
+    rigcal_pose_transform(dr, NULL, NULL, rot, dir);
+    assert_int_equal(rigcal_camera_project(uv_l, NULL, NULL, &tri->left, dir), RIGCAL_STATUS_OK);
+    assert_int_equal(rigcal_camera_project(uv_r, NULL, NULL, &tri->right, dr), RIGCAL_STATUS_OK);
+}
+
+static void assert_nan3(const double xyz[3])
+{
+    assert_true(isnan(xyz[0]) && isnan(xyz[1]) && isnan(xyz[2]));
+}
+
+/* ---- init ---------------------------------------------------------------------------------- */
+
+static void test_triangulate_init_essential_and_checks(void **state)
+{
+    (void)state;
+    rigcal_triangulator_t tri = make_tri(1);
+    /* E = [t]x R: x_r^T E x_l = 0 for the normalised images of any point. */
+    rng_t rng = {0x5eed01};
+    for (int k = 0; k < 100; ++k) {
+        double p[3], ul[2], ur[2], xl[2], xr[2];
+        random_point(p, ul, ur, &rng, &tri);
+        assert_int_equal(rigcal_camera_unproject(xl, NULL, &tri.left, ul), RIGCAL_STATUS_OK);
+        assert_int_equal(rigcal_camera_unproject(xr, NULL, &tri.right, ur), RIGCAL_STATUS_OK);
+        const double hl[3] = {xl[0], xl[1], 1}, hr[3] = {xr[0], xr[1], 1};
+        double res = 0;
+        for (int i = 0; i < 3; ++i)
+            for (int j = 0; j < 3; ++j)
+                res += hr[i] * tri.essential[3 * i + j] * hl[j];
+        assert_true(fabs(res) < 1e-10 * 120);
+    }
+    rigcal_rig_t rig = make_rig(0);
+    assert_int_equal(rigcal_triangulator_init(NULL, &rig), RIGCAL_STATUS_INVAL);
+    assert_int_equal(rigcal_triangulator_init(&tri, NULL), RIGCAL_STATUS_INVAL);
+    /* A bad camera or pose is INVAL, a zero baseline DEGENERATE; `tri` is untouched. */
+    rigcal_triangulator_t before = make_tri(1), after = before;
+    rig.right.fy = -1;
+    assert_int_equal(rigcal_triangulator_init(&after, &rig), RIGCAL_STATUS_INVAL);
+    rig = make_rig(0);
+    rig.rt_right_left[1] = NAN;
+    assert_int_equal(rigcal_triangulator_init(&after, &rig), RIGCAL_STATUS_INVAL);
+    rig = make_rig(0);
+    rig.rt_right_left[3] = rig.rt_right_left[4] = rig.rt_right_left[5] = 0;
+    assert_int_equal(rigcal_triangulator_init(&after, &rig), RIGCAL_STATUS_DEGENERATE);
+    assert_memory_equal(&before, &after, sizeof before);
+    /* A brown5 model whose coefficients are all zero takes the undistorted path. */
+    rig = make_rig(0);
+    rig.left.model = rig.right.model = RIGCAL_MODEL_BROWN5;
+    assert_int_equal(rigcal_triangulator_init(&tri, &rig), RIGCAL_STATUS_OK);
+    assert_int_equal(tri.distorted, 0);
+}
+
+/* ---- exact recovery -------------------------------------------------------------------------- */
+
+/* Noise-free pixels give the point back for every method. Tolerances: pixels are exact to about
+ * 1e-13 px and undistortion to about 1e-15 (normalised); depth error is that times
+ * Z^2 / (baseline f), at most about 1e-11 mm here without distortion. 1e-8 mm (pinhole) and
+ * 1e-6 mm (with distortion, whose undistortion is only promised to 1e-12) leave room for
+ * rounding, and are still a million times below any method error. */
+static void check_exact_recovery(int distorted, double tol_mm)
+{
+    rigcal_triangulator_t tri = make_tri(distorted);
+    rng_t rng = {0xabc123u + (uint64_t)distorted};
+    for (int m = 0; m < N_METHODS; ++m) {
+        double worst = 0, worst_px = 0;
+        for (int k = 0; k < 2000; ++k) {
+            double p[3], ul[2], ur[2], xyz[3], err;
+            random_point(p, ul, ur, &rng, &tri);
+            assert_int_equal(rigcal_triangulate(xyz, &err, &tri, methods[m], ul, ur),
+                             RIGCAL_STATUS_OK);
+            const double d =
+                sqrt((xyz[0] - p[0]) * (xyz[0] - p[0]) + (xyz[1] - p[1]) * (xyz[1] - p[1]) +
+                     (xyz[2] - p[2]) * (xyz[2] - p[2]));
+            worst = fmax(worst, d);
+            worst_px = fmax(worst_px, err);
+        }
+        printf("  %s %s: worst 3-D error %.3g mm, worst reprojection %.3g px\n",
+               distorted ? "distorted" : "pinhole", method_names[m], worst, worst_px);
+        assert_true(worst < tol_mm);
+        assert_true(worst_px < 1e-6);
+    }
+}
+
+static void test_triangulate_exact_recovery_pinhole(void **state)
+{
+    (void)state;
+    check_exact_recovery(0, 1e-8);
+}
+
+static void test_triangulate_exact_recovery_distorted(void **state)
+{
+    (void)state;
+    check_exact_recovery(1, 1e-6);
+}
+
+/* ---- optimal vs linear ----------------------------------------------------------------------- */
+
+/* Over many noisy correspondences (Gaussian pixel noise, 0.1 to 3 px), OPTIMAL's reprojection
+ * error never exceeds LINEAR's (or MIDPOINT's) beyond rounding, and it is smaller on average.
+ * The slack 1e-9 px relative is rounding of errors of a pixel, not a margin. */
+static void check_optimal_never_worse(int distorted)
+{
+    rigcal_triangulator_t tri = make_tri(distorted);
+    rng_t rng = {0x0971a1u + (uint64_t)distorted};
+    double sum[N_METHODS] = {0};
+    int n = 0, worse = 0;
+    double worst_excess = -INFINITY;
+    for (int k = 0; k < 20000; ++k) {
+        double p[3], ul[2], ur[2], xyz[3], err[N_METHODS];
+        random_point(p, ul, ur, &rng, &tri);
+        const double sigma = rng_uniform(&rng, 0.1, 3);
+        ul[0] += sigma * rng_gauss(&rng);
+        ul[1] += sigma * rng_gauss(&rng);
+        ur[0] += sigma * rng_gauss(&rng);
+        ur[1] += sigma * rng_gauss(&rng);
+        int ok = 1;
+        for (int m = 0; m < N_METHODS; ++m)
+            ok &= rigcal_triangulate(xyz, &err[m], &tri, methods[m], ul, ur) == RIGCAL_STATUS_OK;
+        if (!ok)
+            continue; /* noise can push a far point behind the rig; all methods agree on most */
+        ++n;
+        for (int m = 0; m < N_METHODS; ++m)
+            sum[m] += err[m];
+        const double lin = err[0], opt = err[1], mid = err[2];
+        worst_excess = fmax(worst_excess, (opt - fmin(lin, mid)) / fmin(lin, mid));
+        if (opt > lin * (1 + 1e-9) || opt > mid * (1 + 1e-9))
+            ++worse;
+    }
+    printf("  %s: %d correspondences, mean error linear %.6f optimal %.6f midpoint %.6f px, "
+           "optimal worse in %d, largest relative excess %.3g\n",
+           rig_names[distorted], n, sum[0] / n, sum[1] / n, sum[2] / n, worse, worst_excess);
+    assert_true(n > 19000);
+    assert_int_equal(worse, 0);
+    assert_true(sum[1] < sum[0] && sum[1] < sum[2]);
+}
+
+static void test_triangulate_optimal_never_worse_pinhole(void **state)
+{
+    (void)state;
+    check_optimal_never_worse(0);
+}
+
+static void test_triangulate_optimal_never_worse_distorted(void **state)
+{
+    (void)state;
+    check_optimal_never_worse(1);
+}
+
+static void test_triangulate_optimal_never_worse_rectified(void **state)
+{
+    (void)state;
+    check_optimal_never_worse(RECTIFIED);
+}
+
+/* ---- degenerate and bad input ---------------------------------------------------------------- */
+
+/* Every method refuses the correspondence as DEGENERATE, with NaNs out. */
+static void assert_degenerate_every_method(const rigcal_triangulator_t *tri, const double ul[2],
+                                           const double ur[2])
+{
+    for (int m = 0; m < N_METHODS; ++m) {
+        double xyz[3], err = 0;
+        assert_int_equal(rigcal_triangulate(xyz, &err, tri, methods[m], ul, ur),
+                         RIGCAL_STATUS_DEGENERATE);
+        assert_nan3(xyz);
+        assert_true(isnan(err));
+    }
+}
+
+static void test_triangulate_parallel_rays_degenerate(void **state)
+{
+    (void)state;
+    for (int distorted = 0; distorted < 2; ++distorted) {
+        rigcal_triangulator_t tri = make_tri(distorted);
+        const double dir[3] = {0.1, -0.05, 1};
+        double ul[2], ur[2];
+        direction_pixels(ul, ur, &tri, dir);
+        assert_degenerate_every_method(&tri, ul, ur);
+    }
+}
+
+/* A point behind the rig: its pixels are those of the mirrored rays; every method finds the
+ * intersection behind the cameras and refuses it. Also a point in front of the left camera but
+ * behind the right one. */
+static void test_triangulate_point_behind_degenerate(void **state)
+{
+    (void)state;
+    rigcal_triangulator_t tri = make_tri(0);
+    const double behind[2][3] = {{150, -80, -1200}, {-100, 10, 1}};
+    for (int c = 0; c < 2; ++c) {
+        double pr[3], xl[2], xr[2], ul[2], ur[2];
+        rigcal_pose_transform(pr, NULL, NULL, tri.rt_right_left, behind[c]);
+        assert_true(pr[2] < 0);
+        xl[0] = behind[c][0] / behind[c][2];
+        xl[1] = behind[c][1] / behind[c][2];
+        xr[0] = pr[0] / pr[2];
+        xr[1] = pr[1] / pr[2];
+        rigcal_camera_pinhole(ul, &tri.left, xl);
+        rigcal_camera_pinhole(ur, &tri.right, xr);
+        assert_degenerate_every_method(&tri, ul, ur);
+    }
+}
+
+static void test_triangulate_bad_input(void **state)
+{
+    (void)state;
+    rigcal_triangulator_t tri = make_tri(1);
+    const double ul[2] = {600, 500}, ur[2] = {500, 500};
+    double xyz[3], err;
+    const double bad[] = {NAN, INFINITY, -INFINITY};
+    for (int m = 0; m < N_METHODS; ++m) {
+        for (int b = 0; b < 3; ++b) {
+            for (int i = 0; i < 4; ++i) {
+                double l[2] = {ul[0], ul[1]}, r[2] = {ur[0], ur[1]};
+                (i < 2 ? l : r)[i % 2] = bad[b];
+                err = 0;
+                assert_int_equal(rigcal_triangulate(xyz, &err, &tri, methods[m], l, r),
+                                 RIGCAL_STATUS_INVAL);
+                assert_nan3(xyz);
+                assert_true(isnan(err));
+            }
+        }
+        assert_int_equal(rigcal_triangulate(NULL, &err, &tri, methods[m], ul, ur),
+                         RIGCAL_STATUS_INVAL);
+        assert_int_equal(rigcal_triangulate(xyz, &err, NULL, methods[m], ul, ur),
+                         RIGCAL_STATUS_INVAL);
+        assert_int_equal(rigcal_triangulate(xyz, &err, &tri, methods[m], NULL, ur),
+                         RIGCAL_STATUS_INVAL);
+        assert_int_equal(rigcal_triangulate(xyz, &err, &tri, methods[m], ul, NULL),
+                         RIGCAL_STATUS_INVAL);
+        /* A pixel beyond the lens model's fold-over cannot be undistorted, in either image. */
+        const double far[2] = {3000, 478.25};
+        double n[2];
+        assert_int_equal(rigcal_camera_unproject(n, NULL, &tri.left, far),
+                         RIGCAL_STATUS_NOCONVERGE);
+        err = 0;
+        assert_int_equal(rigcal_triangulate(xyz, &err, &tri, methods[m], far, ur),
+                         RIGCAL_STATUS_NOCONVERGE);
+        assert_nan3(xyz);
+        assert_true(isnan(err));
+        rigcal_rig_t rig = make_rig(1);
+        rig.right = rig.left;
+        rigcal_triangulator_t tri2;
+        assert_int_equal(rigcal_triangulator_init(&tri2, &rig), RIGCAL_STATUS_OK);
+        assert_int_equal(rigcal_triangulate(xyz, NULL, &tri2, methods[m], ul, far),
+                         RIGCAL_STATUS_NOCONVERGE);
+        assert_nan3(xyz);
+    }
+    assert_int_equal(rigcal_triangulate(xyz, &err, &tri, (rigcal_triangulate_method_t)3, ul, ur),
+                     RIGCAL_STATUS_INVAL);
+    assert_int_equal(rigcal_triangulate(xyz, &err, &tri, (rigcal_triangulate_method_t)-1, ul, ur),
+                     RIGCAL_STATUS_INVAL);
+    /* The error is optional. */
+    assert_int_equal(rigcal_triangulate(xyz, NULL, &tri, RIGCAL_TRIANGULATE_OPTIMAL, ul, ur),
+                     RIGCAL_STATUS_OK);
+}
+
+/* ---- batch ----------------------------------------------------------------------------------- */
+
+#define BATCH_N 500
+
+/* The batch gives the same bits as one call per point, failures (NaNs) included, and counts
+ * them. */
+static void test_triangulate_batch_equals_single(void **state)
+{
+    (void)state;
+    static double ul[BATCH_N][2], ur[BATCH_N][2], xb[BATCH_N][3], eb[BATCH_N], xs[BATCH_N][3],
+        es[BATCH_N], xn[BATCH_N][3];
+    for (int distorted = 0; distorted < 2; ++distorted) {
+        rigcal_triangulator_t tri = make_tri(distorted);
+        rng_t rng = {0xba7c4u + (uint64_t)distorted};
+        for (int i = 0; i < BATCH_N; ++i) {
+            double p[3];
+            random_point(p, ul[i], ur[i], &rng, &tri);
+            for (int j = 0; j < 2; ++j) {
+                ul[i][j] += rng_gauss(&rng);
+                ur[i][j] += rng_gauss(&rng);
+            }
+        }
+        /* Failures of each kind: non-finite, parallel rays, beyond the lens's fold (distorted). */
+        ul[7][0] = NAN;
+        ur[19][1] = INFINITY;
+        const double dir[3] = {-0.2, 0.15, 1};
+        direction_pixels(ul[23], ur[23], &tri, dir);
+        ul[31][0] = 3000;
+        ul[31][1] = 478.25;
+        for (int m = 0; m < N_METHODS; ++m) {
+            size_t failed = 12345, expect_failed = 0;
+            for (int i = 0; i < BATCH_N; ++i)
+                expect_failed += rigcal_triangulate(xs[i], &es[i], &tri, methods[m], ul[i],
+                                                    ur[i]) != RIGCAL_STATUS_OK;
+            assert_int_equal(rigcal_triangulate_batch(&xb[0][0], eb, &failed, &tri, methods[m],
+                                                      &ul[0][0], &ur[0][0], BATCH_N),
+                             RIGCAL_STATUS_OK);
+            assert_true(expect_failed >= 2);
+            assert_int_equal(failed, expect_failed);
+            assert_memory_equal(xb, xs, sizeof xb);
+            assert_memory_equal(eb, es, sizeof eb);
+            /* Without errors or a failure count: the same points. */
+            assert_int_equal(rigcal_triangulate_batch(&xn[0][0], NULL, NULL, &tri, methods[m],
+                                                      &ul[0][0], &ur[0][0], BATCH_N),
+                             RIGCAL_STATUS_OK);
+            assert_memory_equal(xn, xs, sizeof xn);
+        }
+        assert_true(isnan(xb[7][0]) && isnan(xb[19][2]) && isnan(eb[7]));
+    }
+    rigcal_triangulator_t tri = make_tri(0);
+    size_t failed = 9;
+    double x[3], e;
+    const double l[2] = {1, 2}, r[2] = {3, 4};
+    assert_int_equal(rigcal_triangulate_batch(NULL, NULL, &failed, &tri, RIGCAL_TRIANGULATE_LINEAR,
+                                              NULL, NULL, 0),
+                     RIGCAL_STATUS_OK);
+    assert_int_equal(failed, 0);
+    assert_int_equal(
+        rigcal_triangulate_batch(NULL, &e, NULL, &tri, RIGCAL_TRIANGULATE_LINEAR, l, r, 1),
+        RIGCAL_STATUS_INVAL);
+    assert_int_equal(
+        rigcal_triangulate_batch(x, &e, NULL, &tri, RIGCAL_TRIANGULATE_LINEAR, NULL, r, 1),
+        RIGCAL_STATUS_INVAL);
+    assert_int_equal(
+        rigcal_triangulate_batch(x, &e, NULL, &tri, RIGCAL_TRIANGULATE_LINEAR, l, NULL, 1),
+        RIGCAL_STATUS_INVAL);
+    assert_int_equal(
+        rigcal_triangulate_batch(x, &e, NULL, NULL, RIGCAL_TRIANGULATE_LINEAR, l, r, 1),
+        RIGCAL_STATUS_INVAL);
+    assert_int_equal(
+        rigcal_triangulate_batch(x, &e, NULL, &tri, (rigcal_triangulate_method_t)7, l, r, 1),
+        RIGCAL_STATUS_INVAL);
+}
+
+int main(void)
+{
+    const struct CMUnitTest tests[] = {
+        cmocka_unit_test(test_triangulate_init_essential_and_checks),
+        cmocka_unit_test(test_triangulate_exact_recovery_pinhole),
+        cmocka_unit_test(test_triangulate_exact_recovery_distorted),
+        cmocka_unit_test(test_triangulate_optimal_never_worse_pinhole),
+        cmocka_unit_test(test_triangulate_optimal_never_worse_distorted),
+        cmocka_unit_test(test_triangulate_optimal_never_worse_rectified),
+        cmocka_unit_test(test_triangulate_parallel_rays_degenerate),
+        cmocka_unit_test(test_triangulate_point_behind_degenerate),
+        cmocka_unit_test(test_triangulate_bad_input),
+        cmocka_unit_test(test_triangulate_batch_equals_single),
+    };
+    return cmocka_run_group_tests(tests, NULL, NULL);
+}
