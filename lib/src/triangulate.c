@@ -13,8 +13,9 @@
 /* A baseline this short (target units) is zero: the two cameras see along the same rays. */
 #define MIN_BASELINE 1e-12
 
-/* Inverse iteration for the DLT's smallest singular vector stops when the unit vector moves less
- * than this, or after this many steps (each shrinks the other components by (s4/s3)^2). */
+/* Inverse iteration for the DLT's smallest singular vector stops when the unit vector is
+ * estimated to be within this of its limit, or after this many steps (each shrinks the other
+ * components by (s4/s3)^2). */
 #define DLT_TOL 1e-15
 #define DLT_MAX_STEPS 64
 
@@ -155,8 +156,8 @@ static rigcal_status_t solve_linear(double xyz[3], const rigcal_triangulator_t *
                                     const double x1[2], const double x2[2])
 {
     const double *r = tri->rotation, *tm = tri->rt_right_left + 3;
-    const double baseline = sqrt(dot3(tm, tm));
-    const double t[3] = {tm[0] / baseline, tm[1] / baseline, tm[2] / baseline};
+    const double ib = 1 / sqrt(dot3(tm, tm)); /* 1 / baseline */
+    const double t[3] = {tm[0] * ib, tm[1] * ib, tm[2] * ib};
     /* Rows 0 and 1 are (-1, 0, x1, 0) and (0, -1, y1, 0); rows 2 and 3 follow. The adjugate is
      * Eberly's Laplace expansion by 2x2 minors ("The Laplace Expansion Theorem", Geometric Tools,
      * 2008); rows 0 and 1's minors are 1, -y1, 0, x1, 0, 0. */
@@ -211,6 +212,7 @@ static rigcal_status_t solve_linear(double xyz[3], const rigcal_triangulator_t *
     double inv = 1 / sqrt(best_n2);
     for (int i = 0; i < 4; ++i)
         v[i] = cm[4 * i + best] * inv;
+    double last_change = 1;
     for (int step = 0; step < DLT_MAX_STEPS; ++step) {
         double w[4], u[4];
         for (int j = 0; j < 4; ++j)
@@ -229,8 +231,12 @@ static rigcal_status_t solve_linear(double xyz[3], const rigcal_triangulator_t *
             change = fmax(change, fabs(u[i] - v[i]));
             v[i] = u[i];
         }
-        if (change <= DLT_TOL)
+        /* Each step shrinks the error by about the same factor, change / last_change, so what
+         * is left after this one is about change^2 / last_change: stop when that (or the step
+         * itself) is below the tolerance, without a step just to confirm it. */
+        if (change <= DLT_TOL || change * change <= DLT_TOL * last_change)
             break;
+        last_change = change;
     }
     /* A finite point needs W != 0; W of the wrong sign puts it behind the cameras (caught by the
      * caller's depth test once the sign is fixed here). */
@@ -241,7 +247,7 @@ static rigcal_status_t solve_linear(double xyz[3], const rigcal_triangulator_t *
     const double nx = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
     if (!(v[3] > PARALLEL_SIN * nx))
         return RIGCAL_STATUS_DEGENERATE;
-    const double scale = baseline / v[3];
+    const double scale = 1 / (ib * v[3]);
     xyz[0] = v[0] * scale;
     xyz[1] = v[1] * scale;
     xyz[2] = v[2] * scale;

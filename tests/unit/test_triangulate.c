@@ -280,6 +280,106 @@ static void test_triangulate_optimal_never_worse_rectified(void **state)
     check_optimal_never_worse(RECTIFIED);
 }
 
+/* ---- LINEAR is the DLT ------------------------------------------------------------------------
+ */
+
+/* The eigenvector of the smallest eigenvalue of a symmetric 4x4 matrix by cyclic Jacobi
+ * rotations (Golub & Van Loan 8.5), the reference the fast solver is checked against. */
+static void smallest_eigenvector(double v[4], double m[16])
+{
+    double q[16] = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1};
+    for (int sweep = 0; sweep < 50; ++sweep) {
+        for (int p = 0; p < 3; ++p) {
+            for (int r = p + 1; r < 4; ++r) {
+                if (m[4 * p + r] == 0)
+                    continue;
+                const double theta = (m[4 * r + r] - m[4 * p + p]) / (2 * m[4 * p + r]);
+                const double t = (theta >= 0 ? 1 : -1) / (fabs(theta) + sqrt(theta * theta + 1));
+                const double c = 1 / sqrt(t * t + 1), sn = t * c;
+                for (int k = 0; k < 4; ++k) { /* m <- m J */
+                    const double a = m[4 * k + p], b = m[4 * k + r];
+                    m[4 * k + p] = c * a - sn * b;
+                    m[4 * k + r] = sn * a + c * b;
+                }
+                for (int k = 0; k < 4; ++k) { /* m <- J^T m */
+                    const double a = m[4 * p + k], b = m[4 * r + k];
+                    m[4 * p + k] = c * a - sn * b;
+                    m[4 * r + k] = sn * a + c * b;
+                }
+                for (int k = 0; k < 4; ++k) {
+                    const double a = q[4 * k + p], b = q[4 * k + r];
+                    q[4 * k + p] = c * a - sn * b;
+                    q[4 * k + r] = sn * a + c * b;
+                }
+            }
+        }
+    }
+    int best = 0;
+    for (int i = 1; i < 4; ++i) {
+        if (m[5 * i] < m[5 * best])
+            best = i;
+    }
+    for (int i = 0; i < 4; ++i)
+        v[i] = q[4 * i + best];
+}
+
+/* LINEAR returns the DLT solution: the smallest right singular vector of the 4x4 system (rows
+ * x P3 - P1, y P3 - P2 of P_l = [I | 0], P_r = [R | t/|t|]), here the smallest eigenvector of
+ * A^T A by Jacobi, for noise from 0.1 to 20 px. Agreement to 1e-9 relative: the reference
+ * squares the condition number (A^T A), the solver does not, so this bounds the reference's
+ * rounding, not a method error. */
+static void test_triangulate_linear_is_dlt(void **state)
+{
+    (void)state;
+    for (int distorted = 0; distorted < 2; ++distorted) {
+        rigcal_triangulator_t tri = make_tri(distorted);
+        rng_t rng = {0xd17u + (uint64_t)distorted};
+        const double *r = tri.rotation, *tm = tri.rt_right_left + 3;
+        const double b = sqrt(tm[0] * tm[0] + tm[1] * tm[1] + tm[2] * tm[2]);
+        const double t[3] = {tm[0] / b, tm[1] / b, tm[2] / b};
+        double worst = 0;
+        for (int k = 0; k < 2000; ++k) {
+            double p[3], ul[2], ur[2], xl[2], xr[2], xyz[3];
+            random_point(p, ul, ur, &rng, &tri);
+            const double sigma = exp(rng_uniform(&rng, log(0.1), log(20)));
+            for (int j = 0; j < 2; ++j) {
+                ul[j] += sigma * rng_gauss(&rng);
+                ur[j] += sigma * rng_gauss(&rng);
+            }
+            if (rigcal_triangulate(xyz, NULL, &tri, RIGCAL_TRIANGULATE_LINEAR, ul, ur) !=
+                RIGCAL_STATUS_OK)
+                continue;
+            assert_int_equal(rigcal_camera_unproject(xl, NULL, &tri.left, ul), RIGCAL_STATUS_OK);
+            assert_int_equal(rigcal_camera_unproject(xr, NULL, &tri.right, ur), RIGCAL_STATUS_OK);
+            double a[16] = {-1, 0, xl[0], 0, 0, -1, xl[1], 0};
+            for (int j = 0; j < 3; ++j) {
+                a[8 + j] = xr[0] * r[6 + j] - r[j];
+                a[12 + j] = xr[1] * r[6 + j] - r[3 + j];
+            }
+            a[11] = xr[0] * t[2] - t[0];
+            a[15] = xr[1] * t[2] - t[1];
+            double m[16], v[4];
+            for (int i = 0; i < 4; ++i)
+                for (int j = 0; j < 4; ++j) {
+                    m[4 * i + j] = 0;
+                    for (int l = 0; l < 4; ++l)
+                        m[4 * i + j] += a[4 * l + i] * a[4 * l + j];
+                }
+            smallest_eigenvector(v, m);
+            double d = 0, n = 0;
+            for (int j = 0; j < 3; ++j) {
+                const double ref = v[j] / v[3] * b;
+                d += (xyz[j] - ref) * (xyz[j] - ref);
+                n += ref * ref;
+            }
+            worst = fmax(worst, sqrt(d / n));
+        }
+        printf("  %s: largest relative difference from the Jacobi DLT %.3g\n", rig_names[distorted],
+               worst);
+        assert_true(worst < 1e-9);
+    }
+}
+
 /* ---- degenerate and bad input ---------------------------------------------------------------- */
 
 /* Every method refuses the correspondence as DEGENERATE, with NaNs out. */
@@ -466,6 +566,7 @@ int main(void)
         cmocka_unit_test(test_triangulate_optimal_never_worse_pinhole),
         cmocka_unit_test(test_triangulate_optimal_never_worse_distorted),
         cmocka_unit_test(test_triangulate_optimal_never_worse_rectified),
+        cmocka_unit_test(test_triangulate_linear_is_dlt),
         cmocka_unit_test(test_triangulate_parallel_rays_degenerate),
         cmocka_unit_test(test_triangulate_point_behind_degenerate),
         cmocka_unit_test(test_triangulate_bad_input),
