@@ -15,3 +15,10 @@ target_include_directories(bench_calib PRIVATE ${PROJECT_SOURCE_DIR}/tests/unit)
 target_link_libraries(bench_calib PRIVATE rigcal m)
 add_test(NAME bench_calib_smoke COMMAND bench_calib --quick)
 set_tests_properties(bench_calib_smoke PROPERTIES LABELS "bench" TIMEOUT 600)
+
+# Triangulation: pairs per second per method (thread CPU time), 3-D error on rendered, detected pairs.
+add_executable(bench_triangulate bench_triangulate.c)
+rigcal_target_defaults(bench_triangulate)
+target_link_libraries(bench_triangulate PRIVATE rigcal rigcal_render m)
+add_test(NAME bench_triangulate_smoke COMMAND bench_triangulate --quick)
+set_tests_properties(bench_triangulate_smoke PROPERTIES LABELS "bench" TIMEOUT 600)
