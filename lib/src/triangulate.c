@@ -331,6 +331,82 @@ static rigcal_status_t solve_optimal(double xyz[3], const rigcal_triangulator_t 
     return RIGCAL_STATUS_OK;
 }
 
+/* Solves h s = g for a symmetric positive definite 3x3 `h` (row-major) by Cholesky. Returns
+ * -1 if `h` is not positive definite to working precision. */
+static int solve_spd3(double s[3], const double h[9], const double g[3])
+{
+    const double a00 = h[0];
+    if (!(a00 > 0))
+        return -1;
+    const double l00 = sqrt(a00), l10 = h[3] / l00, l20 = h[6] / l00;
+    const double a11 = h[4] - l10 * l10;
+    if (!(a11 > 0))
+        return -1;
+    const double l11 = sqrt(a11), l21 = (h[7] - l20 * l10) / l11;
+    const double a22 = h[8] - l20 * l20 - l21 * l21;
+    if (!(a22 > 0))
+        return -1;
+    const double l22 = sqrt(a22);
+    const double y0 = g[0] / l00, y1 = (g[1] - l10 * y0) / l11;
+    const double y2 = (g[2] - l20 * y0 - l21 * y1) / l22;
+    s[2] = y2 / l22;
+    s[1] = (y1 - l21 * s[2]) / l11;
+    s[0] = (y0 - l10 * s[1] - l20 * s[2]) / l00;
+    return 0;
+}
+
+/* With distortion, niter2's pixel metric is the undistortion's Jacobian at the measured pixels;
+ * across the correction (pixels) the lens's scale changes, which leaves the point about 1e-5
+ * (relative) above the least pixel error. One Gauss-Newton step on the pixel error through the
+ * full models, from that nearly optimal start, closes the gap; it is kept only if it lowers
+ * the error. `p` and `pr` (the point in the left and right frames) are updated and `*cost`
+ * receives the sum of squared pixel errors of the point returned. DEGENERATE if the point does
+ * not project. */
+static rigcal_status_t polish_pixel(double p[3], double pr[3], double *cost,
+                                    const rigcal_triangulator_t *tri, const double uv_l[2],
+                                    const double uv_r[2])
+{
+    const double *r = tri->rotation, *t = tri->rt_right_left + 3;
+    double ql[2], qr[2], jl[6], jr[6];
+    if (rigcal_camera_project(ql, jl, NULL, &tri->left, p) != RIGCAL_STATUS_OK ||
+        rigcal_camera_project(qr, jr, NULL, &tri->right, pr) != RIGCAL_STATUS_OK)
+        return RIGCAL_STATUS_DEGENERATE;
+    /* Rows of d(residual)/d(p): the left image's directly, the right's through R. */
+    double j[12];
+    memcpy(j, jl, sizeof jl);
+    for (int row = 0; row < 2; ++row) {
+        for (int k = 0; k < 3; ++k)
+            j[6 + 3 * row + k] =
+                jr[3 * row] * r[k] + jr[3 * row + 1] * r[3 + k] + jr[3 * row + 2] * r[6 + k];
+    }
+    const double e[4] = {ql[0] - uv_l[0], ql[1] - uv_l[1], qr[0] - uv_r[0], qr[1] - uv_r[1]};
+    *cost = e[0] * e[0] + e[1] * e[1] + e[2] * e[2] + e[3] * e[3];
+    double h[9], g[3], step[3];
+    for (int a = 0; a < 3; ++a) {
+        g[a] = 0;
+        for (int row = 0; row < 4; ++row)
+            g[a] += j[3 * row + a] * e[row];
+        for (int b = 0; b < 3; ++b) {
+            h[3 * a + b] = 0;
+            for (int row = 0; row < 4; ++row)
+                h[3 * a + b] += j[3 * row + a] * j[3 * row + b];
+        }
+    }
+    if (solve_spd3(step, h, g) != 0)
+        return RIGCAL_STATUS_OK;
+    const double q[3] = {p[0] - step[0], p[1] - step[1], p[2] - step[2]};
+    double qrt[3], c1, c2;
+    transform(qrt, r, t, q);
+    if (!(q[2] > 0) || !(qrt[2] > 0) ||
+        reprojection_sq(&c1, &tri->left, 1, q, uv_l) != RIGCAL_STATUS_OK ||
+        reprojection_sq(&c2, &tri->right, 1, qrt, uv_r) != RIGCAL_STATUS_OK || !(c1 + c2 < *cost))
+        return RIGCAL_STATUS_OK;
+    memcpy(p, q, sizeof q);
+    memcpy(pr, qrt, sizeof qrt);
+    *cost = c1 + c2;
+    return RIGCAL_STATUS_OK;
+}
+
 /* ---- MIDPOINT -----------------------------------------------------------------------------------
  * The left ray s1 x_l from the origin, the right ray c + s2 R^T x_r from the right camera's
  * centre c = -R^T t; the closest points of the two lines (Hartley & Sturm, "Triangulation",
@@ -417,13 +493,17 @@ static inline rigcal_status_t triangulate_one(double xyz[3], double *error_px,
         if (!(p[2] > 0) || !(pr[2] > 0) || !all_finite(p, 3))
             st = RIGCAL_STATUS_DEGENERATE;
     }
-    double e1 = 0, e2 = 0;
-    if (st == RIGCAL_STATUS_OK && error_px) {
+    double cost = -1; /* sum of squared pixel errors; < 0: not computed */
+    if (st == RIGCAL_STATUS_OK && method == RIGCAL_TRIANGULATE_OPTIMAL && distorted)
+        st = polish_pixel(p, pr, &cost, tri, uv_l, uv_r);
+    if (st == RIGCAL_STATUS_OK && error_px && cost < 0) {
+        double e1, e2;
         st = reprojection_sq(&e1, &tri->left, distorted, p, uv_l);
         if (st == RIGCAL_STATUS_OK)
             st = reprojection_sq(&e2, &tri->right, distorted, pr, uv_r);
         if (st != RIGCAL_STATUS_OK)
             st = RIGCAL_STATUS_DEGENERATE;
+        cost = e1 + e2;
     }
     if (st != RIGCAL_STATUS_OK) {
         set_nan(xyz, error_px);
@@ -433,7 +513,7 @@ static inline rigcal_status_t triangulate_one(double xyz[3], double *error_px,
     xyz[1] = p[1];
     xyz[2] = p[2];
     if (error_px)
-        *error_px = sqrt(0.5 * (e1 + e2));
+        *error_px = sqrt(0.5 * cost);
     return RIGCAL_STATUS_OK;
 }
 

@@ -380,6 +380,116 @@ static void test_triangulate_linear_is_dlt(void **state)
     }
 }
 
+/* ---- OPTIMAL is the least-squares optimum ------------------------------------------------------
+ */
+
+/* Sum of squared pixel errors of left-frame point `p` through the full models, with its gradient
+ * `g` and Gauss-Newton matrix `h` (3x3), or -1 if it does not project. */
+static double pixel_cost(double g[3], double h[9], const rigcal_triangulator_t *tri,
+                         const double p[3], const double ul[2], const double ur[2])
+{
+    double rot[9], pr[3], uv[2], jl[6], jr[6], dpr[9];
+    rigcal_rotation_from_rvec(rot, NULL, tri->rt_right_left);
+    rigcal_pose_transform(pr, NULL, dpr, tri->rt_right_left, p);
+    double cost = 0;
+    memset(g, 0, 3 * sizeof *g);
+    memset(h, 0, 9 * sizeof *h);
+    for (int cam = 0; cam < 2; ++cam) {
+        const rigcal_camera_t *c = cam ? &tri->right : &tri->left;
+        double *j = cam ? jr : jl;
+        if (rigcal_camera_project(uv, j, NULL, c, cam ? pr : p) != RIGCAL_STATUS_OK)
+            return -1;
+        if (cam) { /* d uv / d p = d uv / d pr * R */
+            double t[6];
+            for (int r = 0; r < 2; ++r)
+                for (int k = 0; k < 3; ++k)
+                    t[3 * r + k] =
+                        j[3 * r] * dpr[k] + j[3 * r + 1] * dpr[3 + k] + j[3 * r + 2] * dpr[6 + k];
+            memcpy(j, t, sizeof t);
+        }
+        const double *obs = cam ? ur : ul;
+        const double e[2] = {uv[0] - obs[0], uv[1] - obs[1]};
+        cost += e[0] * e[0] + e[1] * e[1];
+        for (int a = 0; a < 3; ++a) {
+            g[a] += j[a] * e[0] + j[3 + a] * e[1];
+            for (int b = 0; b < 3; ++b)
+                h[3 * a + b] += j[a] * j[b] + j[3 + a] * j[3 + b];
+        }
+    }
+    return cost;
+}
+
+/* Solves the 3x3 system h x = g by Cramer's rule. */
+static void solve3(double x[3], const double h[9], const double g[3])
+{
+    const double det = h[0] * (h[4] * h[8] - h[5] * h[7]) - h[1] * (h[3] * h[8] - h[5] * h[6]) +
+                       h[2] * (h[3] * h[7] - h[4] * h[6]);
+    for (int c = 0; c < 3; ++c) {
+        double m[9];
+        memcpy(m, h, sizeof m);
+        for (int r = 0; r < 3; ++r)
+            m[3 * r + c] = g[r];
+        x[c] = (m[0] * (m[4] * m[8] - m[5] * m[7]) - m[1] * (m[3] * m[8] - m[5] * m[6]) +
+                m[2] * (m[3] * m[7] - m[4] * m[6])) /
+               det;
+    }
+}
+
+/* OPTIMAL's reprojection error is the minimum of the pixel error over all points: Gauss-Newton
+ * through the full models, started from it, lowers it by at most 1e-8 relative (1e-8 px on a
+ * pixel of error), with and without distortion. Without the final Gauss-Newton step of the
+ * distorted case, niter2 in the measured pixels' metric alone stays up to about 1e-5 above. */
+static void check_optimal_is_optimum(int distorted, double tol)
+{
+    rigcal_triangulator_t tri = make_tri(distorted);
+    rng_t rng = {0x0b7u + (uint64_t)distorted};
+    double worst = 0;
+    int n = 0;
+    for (int k = 0; k < 2000; ++k) {
+        double p[3], ul[2], ur[2], xyz[3], err;
+        random_point(p, ul, ur, &rng, &tri);
+        const double sigma = rng_uniform(&rng, 0.1, 3);
+        for (int j = 0; j < 2; ++j) {
+            ul[j] += sigma * rng_gauss(&rng);
+            ur[j] += sigma * rng_gauss(&rng);
+        }
+        if (rigcal_triangulate(xyz, &err, &tri, RIGCAL_TRIANGULATE_OPTIMAL, ul, ur) !=
+            RIGCAL_STATUS_OK)
+            continue;
+        double q[3] = {xyz[0], xyz[1], xyz[2]}, g[3], h[9], best = INFINITY;
+        for (int it = 0; it < 20; ++it) {
+            const double cost = pixel_cost(g, h, &tri, q, ul, ur);
+            if (cost < 0)
+                break;
+            best = fmin(best, cost);
+            double step[3];
+            solve3(step, h, g);
+            for (int j = 0; j < 3; ++j)
+                q[j] -= step[j];
+        }
+        const double min_err = sqrt(0.5 * best);
+        worst = fmax(worst, (err - min_err) / min_err);
+        ++n;
+    }
+    printf("  %s: %d points, OPTIMAL's error above the Gauss-Newton minimum by at most %.3g "
+           "relative\n",
+           rig_names[distorted], n, worst);
+    assert_true(n > 1900);
+    assert_true(worst <= tol);
+}
+
+static void test_triangulate_optimal_is_optimum_pinhole(void **state)
+{
+    (void)state;
+    check_optimal_is_optimum(0, 1e-8);
+}
+
+static void test_triangulate_optimal_is_optimum_distorted(void **state)
+{
+    (void)state;
+    check_optimal_is_optimum(1, 1e-8);
+}
+
 /* ---- degenerate and bad input ---------------------------------------------------------------- */
 
 /* Every method refuses the correspondence as DEGENERATE, with NaNs out. */
@@ -567,6 +677,8 @@ int main(void)
         cmocka_unit_test(test_triangulate_optimal_never_worse_distorted),
         cmocka_unit_test(test_triangulate_optimal_never_worse_rectified),
         cmocka_unit_test(test_triangulate_linear_is_dlt),
+        cmocka_unit_test(test_triangulate_optimal_is_optimum_pinhole),
+        cmocka_unit_test(test_triangulate_optimal_is_optimum_distorted),
         cmocka_unit_test(test_triangulate_parallel_rays_degenerate),
         cmocka_unit_test(test_triangulate_point_behind_degenerate),
         cmocka_unit_test(test_triangulate_bad_input),

@@ -25,8 +25,10 @@ typedef enum {
      * niter2), then exact intersection. The correction is measured in pixels, not normalised
      * units: niter2 runs on the constraint written in each image's pixel displacement
      * (exactly the pixel fundamental matrix for undistorted cameras; with distortion the
-     * undistortion's Jacobian at the measured pixel), so fx != fy and unequal cameras are
-     * weighted as the pixel error is. Never worse than LINEAR in reprojection error. */
+     * undistortion's Jacobian at the measured pixel, followed by one Gauss-Newton step on the
+     * pixel error through the full models, kept if it lowers it), so fx != fy, unequal cameras
+     * and the lens are weighted as the pixel error is. Never worse than LINEAR in reprojection
+     * error. */
     RIGCAL_TRIANGULATE_OPTIMAL = 1,
     /* The midpoint of the common perpendicular of the two rays. */
     RIGCAL_TRIANGULATE_MIDPOINT = 2,
