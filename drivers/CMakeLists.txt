@@ -1,7 +1,8 @@
 # SPDX-License-Identifier: MIT
-# Frame sources (V4L2, replay of recordings), the recorder and stereo sync.
+# Frame sources (V4L2, libcamera, replay of recordings), the recorder and stereo sync.
 add_library(rigcal_capture
   src/source.c
+  src/frame_view.c
   src/pgm.c
   src/replay.c
   src/recorder.c
@@ -32,6 +33,33 @@ if(RIGCAL_WITH_V4L2 AND RIGCAL_HAVE_VIDEODEV2_H)
 else()
   set(RIGCAL_CAPTURE_V4L2 OFF CACHE INTERNAL "the V4L2 backend is built")
 endif()
+
+# libcamera (C++) for cameras without a plain V4L2 node: built when pkg-config finds it.
+set(RIGCAL_CAPTURE_LIBCAMERA OFF CACHE INTERNAL "the libcamera backend is built")
+if(RIGCAL_WITH_LIBCAMERA)
+  find_package(PkgConfig)
+  if(PKG_CONFIG_FOUND)
+    pkg_check_modules(LIBCAMERA IMPORTED_TARGET libcamera)
+  endif()
+  if(LIBCAMERA_FOUND)
+    set(RIGCAL_CAPTURE_LIBCAMERA ON CACHE INTERNAL "the libcamera backend is built")
+    set(RIGCAL_LIBCAMERA_VERSION "${LIBCAMERA_VERSION}" CACHE INTERNAL "libcamera's version")
+    target_sources(rigcal_capture PRIVATE src/libcamera.cpp)
+    target_link_libraries(rigcal_capture PRIVATE PkgConfig::LIBCAMERA)
+    list(APPEND RIGCAL_CAPTURE_HEADERS include/rigcal/libcamera.h)
+  else()
+    message(STATUS "libcamera not found (package libcamera-dev): no libcamera backend")
+  endif()
+endif()
+if(RIGCAL_CAPTURE_LIBCAMERA)
+  set(RIGCAL_LIBCAMERA_NOTE "libcamera ${LIBCAMERA_VERSION} capture backend; tested here by unit \
+tests (format mapping, states, camera lookup) only: libcamera's vimc pipeline handler offers \
+only RGB888/BGR888, none of the luma formats the backend reads, and Debian's kernel has no vimc")
+else()
+  set(RIGCAL_LIBCAMERA_NOTE "libcamera capture backend (needs libcamera-dev)")
+endif()
+add_feature_info(RIGCAL_WITH_LIBCAMERA RIGCAL_CAPTURE_LIBCAMERA "${RIGCAL_LIBCAMERA_NOTE}")
+
 install(TARGETS rigcal_capture EXPORT rigcalTargets
   ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
   LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}

@@ -14,6 +14,7 @@
 
 #include <linux/videodev2.h>
 
+#include "frame_view.h"
 #include "source_impl.h"
 
 /* An ioctl interrupted this many times in a row is reported, not retried forever: a signal storm
@@ -42,9 +43,7 @@ typedef struct {
     uint32_t n_bufs;
     int buffers_requested; /* REQBUFS granted some: REQBUFS(0) owed on release */
     int streaming;
-    int have_sequence;
-    uint32_t last_sequence32;
-    uint64_t last_sequence;
+    rigcal_frame_counter_t counter;
 } v4l2_t;
 
 void rigcal_v4l2_params_init(rigcal_v4l2_params_t *params)
@@ -118,34 +117,6 @@ static rigcal_capture_pixfmt_t from_fourcc(uint32_t f)
     FOURCC_LIST(FROM_)
 #undef FROM_
     return RIGCAL_CAPTURE_PIXFMT_NONE;
-}
-
-/* Bytes per luma sample as stored in plane 0 (YUYV interleaves 2 bytes per pixel). */
-static uint32_t plane0_bytes_per_pixel(rigcal_capture_pixfmt_t p)
-{
-    switch (p) {
-    case RIGCAL_CAPTURE_PIXFMT_Y10:
-    case RIGCAL_CAPTURE_PIXFMT_Y12:
-    case RIGCAL_CAPTURE_PIXFMT_Y16:
-    case RIGCAL_CAPTURE_PIXFMT_YUYV:
-        return 2;
-    default:
-        return 1;
-    }
-}
-
-static int host_is_little_endian(void)
-{
-    const uint16_t one = 1;
-    return *(const uint8_t *)&one == 1;
-}
-
-/* Whether frames of this layout need the conversion pass. */
-static int needs_convert(rigcal_capture_pixfmt_t p)
-{
-    if (p == RIGCAL_CAPTURE_PIXFMT_YUYV)
-        return 1;
-    return plane0_bytes_per_pixel(p) == 2 && !host_is_little_endian();
 }
 
 static void fourcc_text(uint32_t f, char out[5])
@@ -282,7 +253,7 @@ static rigcal_capture_config_result_t fmt_judge(rigcal_source_t *s, const fmt_t 
     v4l2_t *v = rigcal_source_priv_(s);
     rigcal_capture_pixfmt_t p = from_fourcc(got->fourcc);
     if (p == RIGCAL_CAPTURE_PIXFMT_NONE || got->width <= 0 || got->height <= 0 ||
-        got->bytesperline < (uint32_t)got->width * plane0_bytes_per_pixel(p)) {
+        got->bytesperline < (uint32_t)got->width * rigcal_frame_plane0_bpp_(p)) {
         char fc[5];
         fourcc_text(got->fourcc, fc);
         rigcal_source_fail_(s, RIGCAL_LOG_WARN, RIGCAL_STATUS_FORMAT,
@@ -387,9 +358,9 @@ static rigcal_status_t map_buffers(rigcal_source_t *s, uint32_t count)
             v->bufs[i].start[p] = m;
             v->bufs[i].length[p] = len;
         }
-        if (needs_convert(v->pixfmt)) {
-            v->bufs[i].convert = malloc((size_t)v->width * (size_t)v->height *
-                                        (v->pixfmt == RIGCAL_CAPTURE_PIXFMT_YUYV ? 1 : 2));
+        size_t convert_bytes = rigcal_frame_convert_bytes_(v->pixfmt, v->width, v->height);
+        if (convert_bytes) {
+            v->bufs[i].convert = malloc(convert_bytes);
             if (!v->bufs[i].convert)
                 return RIGCAL_STATUS_NOMEM;
         }
@@ -510,7 +481,7 @@ static rigcal_status_t v4l2_start(rigcal_source_t *s)
         return st;
     }
     v->streaming = 1;
-    v->have_sequence = 0;
+    rigcal_frame_counter_reset_(&v->counter);
     return RIGCAL_STATUS_OK;
 }
 
@@ -534,43 +505,6 @@ static int remaining_ms(int64_t deadline)
         return 0;
     left = (left + 999999) / 1000000;
     return left > 1000000000 ? 1000000000 : (int)left;
-}
-
-/* Makes the frame's view of buffer `b`, whose plane 0 holds the luma from `base` on. */
-static void fill_image(v4l2_t *v, const buffer_t *b, const uint8_t *base, rigcal_frame_t *frame)
-{
-    int32_t w = v->width, h = v->height;
-    if (v->pixfmt == RIGCAL_CAPTURE_PIXFMT_YUYV) {
-        /* Y0 U Y1 V: luma is every even byte. The one pass the format costs. */
-        for (int32_t y = 0; y < h; y++) {
-            const uint8_t *row = base + (size_t)y * v->bytesperline;
-            uint8_t *dst = b->convert + (size_t)y * (size_t)w;
-            for (int32_t x = 0; x < w; x++)
-                dst[x] = row[2 * x];
-        }
-        rigcal_image_wrap(&frame->image, b->convert, w, h, (size_t)w, RIGCAL_IMAGE_GREY8, 8);
-        return;
-    }
-    int32_t bits = rigcal_capture_pixfmt_bits(v->pixfmt);
-    if (plane0_bytes_per_pixel(v->pixfmt) == 2) {
-        if (b->convert) {
-            /* V4L2's Y10/Y12/Y16 are little-endian; a big-endian host swaps them once. */
-            for (int32_t y = 0; y < h; y++) {
-                const uint8_t *row = base + (size_t)y * v->bytesperline;
-                uint16_t *dst = (uint16_t *)(void *)(b->convert + (size_t)y * (size_t)w * 2);
-                for (int32_t x = 0; x < w; x++)
-                    dst[x] = (uint16_t)(row[2 * x] | row[2 * x + 1] << 8);
-            }
-            rigcal_image_wrap(&frame->image, b->convert, w, h, (size_t)w * 2, RIGCAL_IMAGE_GREY16,
-                              bits);
-        } else {
-            rigcal_image_wrap(&frame->image, (void *)base, w, h, v->bytesperline,
-                              RIGCAL_IMAGE_GREY16, bits);
-        }
-        return;
-    }
-    /* GREY, and NV12 whose first plane (or first bytesperline x height bytes) is the luma. */
-    rigcal_image_wrap(&frame->image, (void *)base, w, h, v->bytesperline, RIGCAL_IMAGE_GREY8, 8);
 }
 
 static rigcal_status_t v4l2_dequeue(rigcal_source_t *s, rigcal_frame_t *frame, int timeout_ms)
@@ -628,7 +562,7 @@ static rigcal_status_t v4l2_dequeue(rigcal_source_t *s, rigcal_frame_t *frame, i
                                    (unsigned)b.index, (unsigned)v->n_bufs);
     const buffer_t *buf = &v->bufs[b.index];
     size_t need = (size_t)v->bytesperline * (size_t)(v->height - 1) +
-                  (size_t)v->width * plane0_bytes_per_pixel(v->pixfmt);
+                  (size_t)v->width * rigcal_frame_plane0_bpp_(v->pixfmt);
     size_t offset = 0, used = b.bytesused;
     if (v->mplane) {
         /* Multi-planar drivers may put a header before the data (data_offset). */
@@ -643,20 +577,11 @@ static rigcal_status_t v4l2_dequeue(rigcal_source_t *s, rigcal_frame_t *frame, i
         frame->flags |= RIGCAL_FRAME_SHORT;
     if (b.flags & V4L2_BUF_FLAG_ERROR)
         frame->flags |= RIGCAL_FRAME_ERROR;
-    fill_image(v, buf, (const uint8_t *)buf->start[0] + offset, frame);
+    rigcal_frame_view_(&frame->image, v->pixfmt, (const uint8_t *)buf->start[0] + offset, v->width,
+                       v->height, v->bytesperline, buf->convert);
 
     /* Sequence: the driver's 32-bit counter, extended; a gap is frames the driver dropped. */
-    if (v->have_sequence) {
-        uint32_t delta = b.sequence - v->last_sequence32;
-        frame->dropped_before = delta ? delta - 1 : 0;
-        v->last_sequence += delta;
-    } else {
-        v->last_sequence = b.sequence;
-        frame->dropped_before = 0;
-        v->have_sequence = 1;
-    }
-    v->last_sequence32 = b.sequence;
-    frame->sequence = v->last_sequence;
+    rigcal_frame_counter_next_(&v->counter, b.sequence, frame);
 
     if ((b.flags & V4L2_BUF_FLAG_TIMESTAMP_MASK) == V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC) {
         frame->timestamp_ns =

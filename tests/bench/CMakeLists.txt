@@ -15,3 +15,11 @@ target_include_directories(bench_calib PRIVATE ${PROJECT_SOURCE_DIR}/tests/unit)
 target_link_libraries(bench_calib PRIVATE rigcal m)
 add_test(NAME bench_calib_smoke COMMAND bench_calib --quick)
 set_tests_properties(bench_calib_smoke PROPERTIES LABELS "bench" TIMEOUT 600)
+
+# Capture: CPU time per 1280x960 frame from device buffer to grey view, per pixel layout.
+add_executable(bench_capture bench_capture.c)
+rigcal_target_defaults(bench_capture)
+target_include_directories(bench_capture PRIVATE ${PROJECT_SOURCE_DIR}/drivers/src)
+target_link_libraries(bench_capture PRIVATE rigcal_capture)
+add_test(NAME bench_capture_smoke COMMAND bench_capture --quick)
+set_tests_properties(bench_capture_smoke PROPERTIES LABELS "bench" TIMEOUT 600)
