@@ -29,4 +29,9 @@ add_executable(rigcal_cli
 rigcal_target_defaults(rigcal_cli)
 set_target_properties(rigcal_cli PROPERTIES OUTPUT_NAME rigcal)
 target_link_libraries(rigcal_cli PRIVATE rigcal rigcal_imageio rigcal_render PkgConfig::CJSON m)
+# rigcal record: the capture backends this build has.
+target_sources(rigcal_cli PRIVATE rigcal/cmd_record.c rigcal/record_loop.c)
+target_link_libraries(rigcal_cli PRIVATE rigcal_capture)
+target_compile_definitions(rigcal_cli PRIVATE $<$<BOOL:${RIGCAL_CAPTURE_V4L2}>:RIGCAL_HAVE_V4L2>
+                                              $<$<BOOL:${RIGCAL_CAPTURE_LIBCAMERA}>:RIGCAL_HAVE_LIBCAMERA>)
 install(TARGETS rigcal_cli RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

@@ -60,6 +60,12 @@ if(RIGCAL_BUILD_APPS)
   rigcal_add_test(cli LIBS rigcal_imageio)
   target_compile_definitions(test_cli PRIVATE RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>")
   add_dependencies(test_cli rigcal_cli)
+  # rigcal record end to end (the CLI) and its loop (linked in, as the VM test does).
+  rigcal_add_test(record LIBS rigcal_capture)
+  target_sources(test_record PRIVATE ${PROJECT_SOURCE_DIR}/apps/rigcal/record_loop.c)
+  target_include_directories(test_record PRIVATE ${PROJECT_SOURCE_DIR}/apps/rigcal)
+  target_compile_definitions(test_record PRIVATE RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>")
+  add_dependencies(test_record rigcal_cli)
   add_subdirectory(bench)
 endif()
 
