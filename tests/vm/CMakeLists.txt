@@ -4,12 +4,14 @@
 if(RIGCAL_SANITIZE OR RIGCAL_FUZZ OR NOT RIGCAL_CAPTURE_V4L2 OR NOT CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64")
   return()
 endif()
-add_executable(vm_capture vm_capture.c)
+# The record loop is rigcal record's own (apps/rigcal/record_loop.c), so the VM runs that code.
+add_executable(vm_capture vm_capture.c ${PROJECT_SOURCE_DIR}/apps/rigcal/record_loop.c)
 rigcal_target_defaults(vm_capture)
 # The archives themselves, not the targets: rigcal's shared NLopt dependency would come along
 # and cannot be linked statically. The capture code needs only rigcal's C objects (status,
 # image), which the linker alone pulls from the archive.
-target_include_directories(vm_capture PRIVATE $<TARGET_PROPERTY:rigcal_capture,INCLUDE_DIRECTORIES>
+target_include_directories(vm_capture PRIVATE ${PROJECT_SOURCE_DIR}/apps/rigcal
+                                              $<TARGET_PROPERTY:rigcal_capture,INCLUDE_DIRECTORIES>
                                               $<TARGET_PROPERTY:rigcal,INTERFACE_INCLUDE_DIRECTORIES>)
 target_link_libraries(vm_capture PRIVATE $<TARGET_FILE:rigcal_capture> $<TARGET_FILE:rigcal>)
 add_dependencies(vm_capture rigcal_capture rigcal)

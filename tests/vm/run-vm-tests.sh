@@ -42,7 +42,7 @@ depmod -b "$kroot" "$kver"
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 root="$work/root"
-mkdir -p "$root/bin" "$root/mod" "$root/proc" "$root/sys" "$root/dev"
+mkdir -p "$root/bin" "$root/mod" "$root/proc" "$root/sys" "$root/dev" "$root/tmp"
 cp "$busybox" "$root/bin/busybox"
 cp "$prog" "$root/test"
 
@@ -67,7 +67,7 @@ mount -t sysfs sys /sys
 mount -t devtmpfs dev /dev
 for m in ${modules[*]}; do
     case \$m in
-        vivid.ko) insmod /mod/\$m n_devs=2 node_types=0x1,0x1 ;;
+        vivid.ko) insmod /mod/\$m n_devs=2 node_types=0x101,0x101 ;;
         *) insmod /mod/\$m ;;
     esac || echo "insmod \$m failed"
 done
@@ -79,14 +79,14 @@ chmod +x "$root/init"
 ( cd "$root" && find . | cpio -o -H newc --quiet | gzip -1 ) > "$work/initrd.gz"
 
 log="$work/console.log"
-echo "booting $pkg with vivid n_devs=2" >&2
+echo "booting $pkg with vivid n_devs=2 (capture + output each)" >&2
 status=0
 timeout 600 qemu-system-x86_64 -accel tcg,thread=multi -cpu max -m 1024 -smp 2 \
     -display none -nodefaults -serial stdio -no-reboot \
     -kernel "$kroot/boot/vmlinuz-$kver" -initrd "$work/initrd.gz" \
     -append "console=ttyS0 panic=-1 rdinit=/init quiet" < /dev/null > "$log" 2>&1 || status=$?
 tr -d '\r' < "$log" > "$log.txt"
-grep -v '^\[' "$log.txt" | grep -E 'FAIL|vivid:|single stream|stereo:|RIGCAL-VM|insmod' >&2 || true
+grep -v '^\[' "$log.txt" | grep -E 'FAIL|vivid:|single stream|stereo:|record:|loopback:|RIGCAL-VM|insmod' >&2 || true
 if [ $status -ne 0 ]; then
     echo "FAIL: qemu exited with $status" >&2
     tail -20 "$log.txt" >&2

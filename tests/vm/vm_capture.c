@@ -9,9 +9,14 @@
 #include <time.h>
 #include <unistd.h>
 
+#include <linux/v4l2-dv-timings.h>
 #include <linux/videodev2.h>
+#include <sys/mman.h>
+#include <sys/stat.h>
 
+#include "record_loop.h"
 #include "rigcal/capture.h"
+#include "rigcal/recording.h"
 #include "rigcal/sync.h"
 #include "rigcal/v4l2.h"
 
@@ -245,10 +250,388 @@ static void test_vm_error_injection(const char *dev)
     rigcal_source_destroy(s);
 }
 
+/* FNV-1a over the pixels of a view, row by row (the stride is not part of the picture). */
+static uint64_t image_hash(const rigcal_image_t *im)
+{
+    uint64_t h = 1469598103934665603ull;
+    size_t n = (size_t)im->width * rigcal_image_format_bytes(im->format);
+    for (int32_t y = 0; y < im->height; y++) {
+        const uint8_t *row = rigcal_image_row(im, y);
+        for (size_t i = 0; i < n; i++)
+            h = (h ^ row[i]) * 1099511628211ull;
+    }
+    return h;
+}
+
+static rigcal_source_t *start_replay(const char *dir, int camera)
+{
+    rigcal_replay_params_t p;
+    rigcal_replay_params_init(&p);
+    p.camera = camera;
+    rigcal_source_t *s = NULL;
+    rigcal_capture_config_t cfg = {0};
+    if (rigcal_replay_source_create(&s, dir, &p) != RIGCAL_STATUS_OK ||
+        rigcal_source_open(s) != RIGCAL_STATUS_OK ||
+        rigcal_source_configure(s, &cfg, NULL) != RIGCAL_STATUS_OK ||
+        rigcal_source_start(s) != RIGCAL_STATUS_OK) {
+        printf("FAIL replay %s camera %d: %s\n", dir, camera, rigcal_source_error(s));
+        failures++;
+        rigcal_source_destroy(s);
+        return NULL;
+    }
+    return s;
+}
+
+#define RECORDED_MAX 64
+
+/* What the record loop wrote, frame by frame, to compare the replay with. */
+typedef struct {
+    int n[2];
+    uint64_t sequence[2][RECORDED_MAX];
+    int64_t timestamp[2][RECORDED_MAX];
+    uint64_t hash[2][RECORDED_MAX];
+} recorded_t;
+
+static void remember_frame(void *user, const rigcal_frame_t *frame)
+{
+    recorded_t *r = user;
+    int c = frame->camera;
+    if (c < 0 || c > 1 || r->n[c] >= RECORDED_MAX)
+        return;
+    r->sequence[c][r->n[c]] = frame->sequence;
+    r->timestamp[c][r->n[c]] = frame->timestamp_ns;
+    r->hash[c][r->n[c]] = image_hash(&frame->image);
+    r->n[c]++;
+}
+
+/* rigcal record's loop on two real streams, then the recording replayed: the same frames, bit
+ * for bit, with their sequence numbers and timestamps, and they pair again. */
+static void test_vm_record_stereo_then_replay(const char *left_dev, const char *right_dev)
+{
+    rigcal_capture_config_t cl = {320, 180, RIGCAL_CAPTURE_PIXFMT_GREY, 4, 0}, cr = cl;
+    rigcal_capture_config_result_t res;
+    rigcal_source_t *src[2] = {start_source(left_dev, 0, &cl, &res),
+                               start_source(right_dev, 1, &cr, &res)};
+    CHECK(src[0] && src[1], "stereo streams");
+    static recorded_t rec;
+    memset(&rec, 0, sizeof rec);
+    const char *dir = "/tmp/vm_stereo";
+    rigcal_recorder_t *recorder = NULL;
+    CHECK(rigcal_recorder_create(&recorder, dir, NULL) == RIGCAL_STATUS_OK, "recorder");
+    record_params_t rp;
+    record_params_init(&rp);
+    rp.max_frames = 20;
+    rp.measure_offset = 1;
+    rp.sync.tolerance_ns = 5000000; /* vivid's stamps are nominal: the residual skew is small */
+    rp.on_frame = remember_frame;
+    rp.user = &rec;
+    record_result_t rr;
+    memset(&rr, 0, sizeof rr);
+    int64_t t0 = now_ns();
+    rigcal_status_t st =
+        src[0] && src[1] && recorder ? record_run(src, 2, recorder, &rp, &rr) : RIGCAL_STATUS_INVAL;
+    double secs = (double)(now_ns() - t0) * 1e-9;
+    CHECK(st == RIGCAL_STATUS_OK, "record_run: %s %s", rigcal_status_name(st), rr.error);
+    CHECK(rr.pairs == 20 && rr.frames == 40, "pairs %llu frames %llu", (unsigned long long)rr.pairs,
+          (unsigned long long)rr.frames);
+    CHECK(rr.sync.skew_max_ns <= rp.sync.tolerance_ns, "skew");
+    printf("record: %llu pairs in %.1f s, offset %.3f ms, skew max %.3f ms, unpaired %llu/%llu\n",
+           (unsigned long long)rr.pairs, secs, (double)rr.offset_ns * 1e-6,
+           (double)rr.sync.skew_max_ns * 1e-6, (unsigned long long)rr.sync.unpaired[0],
+           (unsigned long long)rr.sync.unpaired[1]);
+    rigcal_recorder_destroy(recorder);
+    rigcal_source_destroy(src[0]);
+    rigcal_source_destroy(src[1]);
+
+    rigcal_source_t *rep[2] = {start_replay(dir, 0), start_replay(dir, 1)};
+    for (int c = 0; c < 2 && rep[0] && rep[1]; c++) {
+        int i = 0, exact = 0;
+        rigcal_frame_t fr;
+        while (rigcal_source_dequeue(rep[c], &fr, 0) == RIGCAL_STATUS_OK) {
+            if (i < rec.n[c])
+                exact += fr.sequence == rec.sequence[c][i] &&
+                         fr.timestamp_ns == rec.timestamp[c][i] &&
+                         image_hash(&fr.image) == rec.hash[c][i];
+            i++;
+            rigcal_source_requeue(rep[c], &fr);
+        }
+        CHECK(i == rec.n[c] && exact == rec.n[c], "camera %d: %d replayed, %d exact of %d", c, i,
+              exact, rec.n[c]);
+        rigcal_source_destroy(rep[c]);
+        rep[c] = start_replay(dir, c);
+    }
+    if (rep[0] && rep[1]) {
+        rigcal_sync_params_t sp;
+        rigcal_sync_params_init(&sp);
+        sp.tolerance_ns = rp.sync.tolerance_ns;
+        sp.timestamp_offset_ns = rr.offset_ns;
+        rigcal_sync_t *sync;
+        int pairs = 0;
+        if (rigcal_sync_create(&sync, rep[0], rep[1], &sp) == RIGCAL_STATUS_OK) {
+            rigcal_stereo_pair_t pair;
+            while (rigcal_sync_next(sync, &pair, 0) == RIGCAL_STATUS_OK) {
+                pairs++;
+                rigcal_sync_release(sync, &pair);
+            }
+            rigcal_sync_destroy(sync);
+        }
+        CHECK(pairs == 20, "replayed pairs %d", pairs);
+    }
+    rigcal_source_destroy(rep[0]);
+    rigcal_source_destroy(rep[1]);
+}
+
+/* The output node of a vivid instance (node_types 0x101), by bus_info. */
+static int find_output(char *path, size_t cap, const char *bus_info)
+{
+    for (int n = 0; n < 64; n++) {
+        char p[32];
+        snprintf(p, sizeof p, "/dev/video%d", n);
+        int fd = open(p, O_RDWR | O_NONBLOCK);
+        if (fd < 0)
+            continue;
+        struct v4l2_capability c;
+        memset(&c, 0, sizeof c);
+        int ok = ioctl(fd, VIDIOC_QUERYCAP, &c) == 0 && (c.device_caps & V4L2_CAP_VIDEO_OUTPUT) &&
+                 strcmp((const char *)c.bus_info, bus_info) == 0;
+        close(fd);
+        if (ok) {
+            snprintf(path, cap, "%s", p);
+            return 0;
+        }
+    }
+    return -1;
+}
+
+/* Selects the input (capture) or output whose name starts with "HDMI" and sets 640x480p60. */
+static int select_hdmi(int fd, int output)
+{
+    int found = -1;
+    for (uint32_t i = 0; i < 16 && found < 0; i++) {
+        char name[32];
+        if (output) {
+            struct v4l2_output o = {.index = i};
+            if (ioctl(fd, VIDIOC_ENUMOUTPUT, &o) != 0)
+                break;
+            memcpy(name, o.name, sizeof name);
+        } else {
+            struct v4l2_input in = {.index = i};
+            if (ioctl(fd, VIDIOC_ENUMINPUT, &in) != 0)
+                break;
+            memcpy(name, in.name, sizeof name);
+        }
+        if (!strncmp(name, "HDMI", 4))
+            found = (int)i;
+    }
+    if (found < 0)
+        return -1;
+    int idx = found;
+    if (ioctl(fd, output ? VIDIOC_S_OUTPUT : VIDIOC_S_INPUT, &idx) != 0)
+        return -2;
+    struct v4l2_dv_timings t = V4L2_DV_BT_CEA_640X480P59_94;
+    return ioctl(fd, VIDIOC_S_DV_TIMINGS, &t) == 0 ? 0 : -3;
+}
+
+enum { LOOP_W = 640, LOOP_H = 480, LOOP_FRAMES = 8, LOOP_BUFS = 4 };
+
+/* Frames of a recording pushed into vivid's output and looped back to its capture: what comes
+ * back is, frame for frame, exactly one of the recorded frames (repeats and skips allowed). */
+static void test_vm_loopback_bit_exact(const char *cap_dev, const char *bus_info)
+{
+    /* The recording: distinct pseudo-random frames, written by the recorder. */
+    static uint8_t truth[LOOP_FRAMES][LOOP_W * LOOP_H];
+    const char *dir = "/tmp/vm_loop";
+    rigcal_recorder_t *recorder = NULL;
+    CHECK(rigcal_recorder_create(&recorder, dir, NULL) == RIGCAL_STATUS_OK, "recorder");
+    if (!recorder)
+        return;
+    uint32_t x = 12345;
+    for (int i = 0; i < LOOP_FRAMES; i++) {
+        for (int k = 0; k < LOOP_W * LOOP_H; k++) {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            truth[i][k] = (uint8_t)x;
+        }
+        rigcal_frame_t fr = {0};
+        rigcal_image_wrap(&fr.image, truth[i], LOOP_W, LOOP_H, LOOP_W, RIGCAL_IMAGE_GREY8, 8);
+        fr.sequence = (uint64_t)i;
+        fr.timestamp_ns = 1000000000 + (int64_t)i * 16683350;
+        CHECK(rigcal_recorder_write(recorder, &fr) == RIGCAL_STATUS_OK, "write %d", i);
+    }
+    rigcal_recorder_destroy(recorder);
+    rigcal_source_t *rep = start_replay(dir, 0);
+    static uint8_t replayed[LOOP_FRAMES][LOOP_W * LOOP_H];
+    int n_rep = 0;
+    rigcal_frame_t fr;
+    while (rep && n_rep < LOOP_FRAMES && rigcal_source_dequeue(rep, &fr, 0) == RIGCAL_STATUS_OK) {
+        for (int32_t y = 0; y < LOOP_H; y++)
+            memcpy(replayed[n_rep] + (size_t)y * LOOP_W, rigcal_image_row(&fr.image, y), LOOP_W);
+        n_rep++;
+        rigcal_source_requeue(rep, &fr);
+    }
+    rigcal_source_destroy(rep);
+    CHECK(n_rep == LOOP_FRAMES && !memcmp(replayed, truth, sizeof truth), "replayed %d", n_rep);
+
+    char out_dev[32];
+    CHECK(find_output(out_dev, sizeof out_dev, bus_info) == 0, "no output node for %s", bus_info);
+    int cfd = open(cap_dev, O_RDWR), ofd = open(out_dev, O_RDWR | O_NONBLOCK);
+    CHECK(cfd >= 0 && ofd >= 0, "open %s / %s", cap_dev, out_dev);
+    if (cfd < 0 || ofd < 0)
+        return;
+    int r = select_hdmi(cfd, 0);
+    CHECK(r == 0, "capture HDMI input: %d (%s)", r, strerror(errno));
+    r = select_hdmi(ofd, 1);
+    CHECK(r == 0, "output HDMI: %d (%s)", r, strerror(errno));
+
+    /* The capture side through rigcal's V4L2 source, exactly as for a camera. */
+    rigcal_capture_config_t cfg = {LOOP_W, LOOP_H, RIGCAL_CAPTURE_PIXFMT_GREY, 4, 0};
+    rigcal_capture_config_result_t res = RIGCAL_CAPTURE_CONFIG_INVALID;
+    rigcal_v4l2_params_t vp;
+    rigcal_v4l2_params_init(&vp);
+    rigcal_source_t *cap = NULL;
+    rigcal_status_t st = rigcal_v4l2_source_create(&cap, cap_dev, &vp);
+    if (st == RIGCAL_STATUS_OK)
+        st = rigcal_source_open(cap);
+    if (st == RIGCAL_STATUS_OK)
+        st = rigcal_source_configure(cap, &cfg, &res);
+    CHECK(st == RIGCAL_STATUS_OK && res == RIGCAL_CAPTURE_CONFIG_VALID,
+          "capture 640x480 GREY: %s %s", rigcal_status_name(st), rigcal_source_error(cap));
+    CHECK(set_control(cap_dev, "Loop Video", 1) == 0, "Loop Video control");
+    /* vivid writes its status text over captured frames unless told not to. */
+    CHECK(set_control(cap_dev, "OSD Text Mode", 2) == 0, "OSD Text Mode control");
+
+    /* The output side by hand: same format, buffers filled from the replay, streamed first. */
+    struct v4l2_format of;
+    memset(&of, 0, sizeof of);
+    of.type = V4L2_BUF_TYPE_VIDEO_OUTPUT;
+    of.fmt.pix.width = LOOP_W;
+    of.fmt.pix.height = LOOP_H;
+    of.fmt.pix.pixelformat = V4L2_PIX_FMT_GREY;
+    of.fmt.pix.field = V4L2_FIELD_NONE;
+    r = ioctl(ofd, VIDIOC_S_FMT, &of);
+    CHECK(r == 0 && of.fmt.pix.width == LOOP_W && of.fmt.pix.height == LOOP_H &&
+              of.fmt.pix.pixelformat == V4L2_PIX_FMT_GREY,
+          "output format %ux%u (%s)", of.fmt.pix.width, of.fmt.pix.height, strerror(errno));
+    uint32_t ostride = of.fmt.pix.bytesperline;
+    struct v4l2_requestbuffers req = {
+        .count = LOOP_BUFS, .type = V4L2_BUF_TYPE_VIDEO_OUTPUT, .memory = V4L2_MEMORY_MMAP};
+    r = ioctl(ofd, VIDIOC_REQBUFS, &req);
+    CHECK(r == 0 && req.count >= 2, "output REQBUFS %u", req.count);
+    uint8_t *omap[LOOP_BUFS] = {0};
+    size_t olen[LOOP_BUFS] = {0};
+    uint32_t n_out = r == 0 && req.count <= LOOP_BUFS ? req.count : 0;
+    int next = 0;
+    for (uint32_t i = 0; i < n_out; i++) {
+        struct v4l2_buffer b = {
+            .index = i, .type = V4L2_BUF_TYPE_VIDEO_OUTPUT, .memory = V4L2_MEMORY_MMAP};
+        if (ioctl(ofd, VIDIOC_QUERYBUF, &b) != 0)
+            break;
+        void *m = mmap(NULL, b.length, PROT_READ | PROT_WRITE, MAP_SHARED, ofd, b.m.offset);
+        if (m == MAP_FAILED)
+            break;
+        omap[i] = m;
+        olen[i] = b.length;
+        for (int32_t y = 0; y < LOOP_H; y++)
+            memcpy(omap[i] + (size_t)y * ostride, replayed[next] + (size_t)y * LOOP_W, LOOP_W);
+        b.bytesused = ostride * LOOP_H;
+        b.field = V4L2_FIELD_NONE;
+        CHECK(ioctl(ofd, VIDIOC_QBUF, &b) == 0, "output QBUF %u", i);
+        next = (next + 1) % LOOP_FRAMES;
+    }
+    enum v4l2_buf_type otype = V4L2_BUF_TYPE_VIDEO_OUTPUT;
+    CHECK(ioctl(ofd, VIDIOC_STREAMON, &otype) == 0, "output STREAMON (%s)", strerror(errno));
+    st = rigcal_source_start(cap);
+    CHECK(st == RIGCAL_STATUS_OK, "capture start: %s", rigcal_status_name(st));
+
+    int seen[LOOP_FRAMES] = {0}, matched = 0, unmatched_after = 0, captured = 0, first = -1;
+    for (int i = 0; i < 60 && st == RIGCAL_STATUS_OK; i++) {
+        /* Keep the output fed: every buffer it is done with gets the next recorded frame. */
+        struct v4l2_buffer b = {.type = V4L2_BUF_TYPE_VIDEO_OUTPUT, .memory = V4L2_MEMORY_MMAP};
+        while (ioctl(ofd, VIDIOC_DQBUF, &b) == 0 && b.index < n_out) {
+            for (int32_t y = 0; y < LOOP_H; y++)
+                memcpy(omap[b.index] + (size_t)y * ostride, replayed[next] + (size_t)y * LOOP_W,
+                       LOOP_W);
+            b.bytesused = ostride * LOOP_H;
+            b.field = V4L2_FIELD_NONE;
+            ioctl(ofd, VIDIOC_QBUF, &b);
+            next = (next + 1) % LOOP_FRAMES;
+        }
+        st = rigcal_source_dequeue(cap, &fr, 3000);
+        if (st != RIGCAL_STATUS_OK)
+            break;
+        captured++;
+        int which = -1;
+        for (int k = 0; k < LOOP_FRAMES && which < 0; k++) {
+            int same = fr.image.width == LOOP_W && fr.image.height == LOOP_H;
+            for (int32_t y = 0; y < LOOP_H && same; y++)
+                same = !memcmp(rigcal_image_row(&fr.image, y), replayed[k] + (size_t)y * LOOP_W,
+                               LOOP_W);
+            if (same)
+                which = k;
+        }
+        if (which >= 0) {
+            if (first < 0)
+                first = i;
+            seen[which]++;
+            matched++;
+        } else if (first >= 0) {
+            unmatched_after++; /* once looping, every frame must be a recorded one */
+        }
+        if (which < 0 && (i == 0 || i == 30)) {
+            /* What came instead: how close the nearest recorded frame is, and the first bytes. */
+            int best = 0;
+            for (int k = 0; k < LOOP_FRAMES; k++) {
+                int eq = 0;
+                for (int32_t y = 0; y < LOOP_H && fr.image.width == LOOP_W; y++) {
+                    const uint8_t *row = rigcal_image_row(&fr.image, y);
+                    for (int32_t u = 0; u < LOOP_W; u++)
+                        eq += row[u] == replayed[k][(size_t)y * LOOP_W + (size_t)u];
+                }
+                best = eq > best ? eq : best;
+            }
+            const uint8_t *row = rigcal_image_row(&fr.image, LOOP_H / 2);
+            printf("loopback: frame %d %dx%d matches no recorded frame (best %d of %d pixels); "
+                   "row %d starts %02x %02x %02x %02x, recorded %02x %02x %02x %02x\n",
+                   i, (int)fr.image.width, (int)fr.image.height, best, LOOP_W * LOOP_H, LOOP_H / 2,
+                   row[0], row[1], row[2], row[3], replayed[0][LOOP_H / 2 * LOOP_W],
+                   replayed[0][LOOP_H / 2 * LOOP_W + 1], replayed[0][LOOP_H / 2 * LOOP_W + 2],
+                   replayed[0][LOOP_H / 2 * LOOP_W + 3]);
+        }
+        rigcal_source_requeue(cap, &fr);
+        int distinct = 0;
+        for (int k = 0; k < LOOP_FRAMES; k++)
+            distinct += seen[k] > 0;
+        if (distinct == LOOP_FRAMES && matched >= 2 * LOOP_FRAMES)
+            break;
+    }
+    int distinct = 0;
+    for (int k = 0; k < LOOP_FRAMES; k++)
+        distinct += seen[k] > 0;
+    printf("loopback: %d captured, %d bit-exact recorded frames (%d distinct of %d), first at "
+           "frame %d, %d not matching after that\n",
+           captured, matched, distinct, LOOP_FRAMES, first, unmatched_after);
+    CHECK(st == RIGCAL_STATUS_OK, "capture: %s %s", rigcal_status_name(st),
+          rigcal_source_error(cap));
+    CHECK(first >= 0, "no captured frame equals a recorded one");
+    CHECK(distinct == LOOP_FRAMES, "only %d of %d recorded frames came back", distinct,
+          LOOP_FRAMES);
+    CHECK(unmatched_after == 0, "%d looped frames differ from every recorded frame",
+          unmatched_after);
+    rigcal_source_destroy(cap);
+    ioctl(ofd, VIDIOC_STREAMOFF, &otype);
+    for (uint32_t i = 0; i < n_out; i++)
+        if (omap[i])
+            munmap(omap[i], olen[i]);
+    close(ofd);
+    close(cfd);
+}
+
 int main(void)
 {
     char left[64], right[64];
     setvbuf(stdout, NULL, _IOLBF, 0);
+    mkdir("/tmp", 0777); /* recordings go here (the initramfs is writable) */
     if (rigcal_v4l2_find(left, sizeof left, "platform:vivid-000") != RIGCAL_STATUS_OK ||
         rigcal_v4l2_find(right, sizeof right, "platform:vivid-001") != RIGCAL_STATUS_OK) {
         printf("FAIL: vivid capture nodes not found\n");
@@ -258,6 +641,8 @@ int main(void)
     printf("vivid: left %s, right %s\n", left, right);
     test_vm_single_stream(left);
     test_vm_stereo_pairs(left, right);
+    test_vm_record_stereo_then_replay(left, right);
+    test_vm_loopback_bit_exact(left, "platform:vivid-000");
     test_vm_error_injection(right);
     printf("RIGCAL-VM-RESULT checks=%d failures=%d\n", checks, failures);
     return failures ? 1 : 0;
