@@ -7,7 +7,6 @@
 
 #include <cmocka.h>
 
-#include <ftw.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -16,18 +15,12 @@
 #include "rigcal/capture.h"
 #include "rigcal/recording.h"
 
+#include "test_tmpdir.h"
+
 typedef struct {
     char root[64];
     char rec[128];
 } fixture_t;
-
-static int rm_entry(const char *p, const struct stat *sb, int flag, struct FTW *ftw)
-{
-    (void)sb;
-    (void)flag;
-    (void)ftw;
-    return remove(p);
-}
 
 /* A 4-frame recording: the replay backend is the one that runs everywhere. */
 static int setup(void **state)
@@ -35,8 +28,7 @@ static int setup(void **state)
     fixture_t *f = calloc(1, sizeof *f);
     if (!f)
         return -1;
-    snprintf(f->root, sizeof f->root, "/tmp/rigcal_capture_XXXXXX");
-    if (!mkdtemp(f->root))
+    if (test_tmpdir_make(f->root, sizeof f->root, "capture"))
         return -1;
     snprintf(f->rec, sizeof f->rec, "%s/rec", f->root);
     rigcal_recorder_t *rec;
@@ -60,7 +52,7 @@ static int setup(void **state)
 static int teardown(void **state)
 {
     fixture_t *f = *state;
-    nftw(f->root, rm_entry, 16, FTW_DEPTH | FTW_PHYS);
+    test_tmpdir_remove(f->root);
     free(f);
     return 0;
 }

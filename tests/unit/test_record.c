@@ -9,7 +9,6 @@
 #include <cmocka.h>
 
 #include <fcntl.h>
-#include <ftw.h>
 #include <signal.h>
 #include <spawn.h>
 #include <stdio.h>
@@ -24,6 +23,8 @@
 #include "rigcal/capture.h"
 #include "rigcal/recording.h"
 
+#include "test_tmpdir.h"
+
 extern char **environ;
 
 typedef struct {
@@ -32,21 +33,12 @@ typedef struct {
     unsigned n;
 } fixture_t;
 
-static int rm_entry(const char *p, const struct stat *sb, int flag, struct FTW *ftw)
-{
-    (void)sb;
-    (void)flag;
-    (void)ftw;
-    return remove(p);
-}
-
 static int setup(void **state)
 {
     fixture_t *f = calloc(1, sizeof *f);
     if (!f)
         return -1;
-    snprintf(f->root, sizeof f->root, "/tmp/rigcal_record_XXXXXX");
-    if (!mkdtemp(f->root))
+    if (test_tmpdir_make(f->root, sizeof f->root, "record"))
         return -1;
     *state = f;
     return 0;
@@ -55,7 +47,7 @@ static int setup(void **state)
 static int teardown(void **state)
 {
     fixture_t *f = *state;
-    nftw(f->root, rm_entry, 16, FTW_DEPTH | FTW_PHYS);
+    test_tmpdir_remove(f->root);
     free(f);
     return 0;
 }

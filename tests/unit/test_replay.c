@@ -7,7 +7,6 @@
 
 #include <cmocka.h>
 
-#include <ftw.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -18,27 +17,20 @@
 #include "rigcal/capture.h"
 #include "rigcal/recording.h"
 
+#include "test_tmpdir.h"
+
 typedef struct {
     char root[64];
     char path[160];
     unsigned n;
 } fixture_t;
 
-static int rm_entry(const char *p, const struct stat *sb, int flag, struct FTW *ftw)
-{
-    (void)sb;
-    (void)flag;
-    (void)ftw;
-    return remove(p);
-}
-
 static int setup(void **state)
 {
     fixture_t *f = calloc(1, sizeof *f);
     if (!f)
         return -1;
-    snprintf(f->root, sizeof f->root, "/tmp/rigcal_replay_XXXXXX");
-    if (!mkdtemp(f->root))
+    if (test_tmpdir_make(f->root, sizeof f->root, "replay"))
         return -1;
     *state = f;
     return 0;
@@ -47,7 +39,7 @@ static int setup(void **state)
 static int teardown(void **state)
 {
     fixture_t *f = *state;
-    nftw(f->root, rm_entry, 16, FTW_DEPTH | FTW_PHYS);
+    test_tmpdir_remove(f->root);
     free(f);
     return 0;
 }

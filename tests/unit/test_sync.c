@@ -7,7 +7,6 @@
 
 #include <cmocka.h>
 
-#include <ftw.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -16,6 +15,8 @@
 #include "rigcal/capture.h"
 #include "rigcal/recording.h"
 #include "rigcal/sync.h"
+
+#include "test_tmpdir.h"
 
 enum { N_FRAMES = 600, W = 16, H = 8 };
 #define PERIOD_NS 33333333ll
@@ -26,14 +27,6 @@ typedef struct {
     char root[64];
     char rec[128];
 } fixture_t;
-
-static int rm_entry(const char *p, const struct stat *sb, int flag, struct FTW *ftw)
-{
-    (void)sb;
-    (void)flag;
-    (void)ftw;
-    return remove(p);
-}
 
 /* The frame index is written into the pixels, so a pairing can be checked against the truth
  * without trusting sequence numbers or timestamps. */
@@ -50,8 +43,7 @@ static int setup(void **state)
     fixture_t *f = calloc(1, sizeof *f);
     if (!f)
         return -1;
-    snprintf(f->root, sizeof f->root, "/tmp/rigcal_sync_XXXXXX");
-    if (!mkdtemp(f->root))
+    if (test_tmpdir_make(f->root, sizeof f->root, "sync"))
         return -1;
     snprintf(f->rec, sizeof f->rec, "%s/stereo", f->root);
     rigcal_recorder_t *rec;
@@ -82,7 +74,7 @@ static int setup(void **state)
 static int teardown(void **state)
 {
     fixture_t *f = *state;
-    nftw(f->root, rm_entry, 16, FTW_DEPTH | FTW_PHYS);
+    test_tmpdir_remove(f->root);
     free(f);
     return 0;
 }
