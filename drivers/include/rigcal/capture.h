@@ -14,8 +14,9 @@
 extern "C" {
 #endif
 
-/* A frame source: one camera of a V4L2 device, a replayed recording, ... Created by a backend's
- * own create function (rigcal_v4l2_source_create, rigcal_replay_source_create), then driven only
+/* A frame source: one camera of a V4L2 device or of libcamera, a replayed recording. Created by a
+ * backend's own create function (rigcal_v4l2_source_create, rigcal_libcamera_source_create,
+ * rigcal_replay_source_create), then driven only
  * through the rigcal_source_* calls below, which check the state the same way for every backend:
  *
  *   CLOSED --open--> OPEN --configure--> CONFIGURED --start--> STREAMING
@@ -57,6 +58,9 @@ RIGCAL_API int32_t rigcal_capture_pixfmt_bits(rigcal_capture_pixfmt_t pixfmt);
  * stamp the same event, which is why rigcal_sync warns when two sources disagree.
  *   V4L2: SOE or EOF as the driver flags each buffer (V4L2_BUF_FLAG_TSTAMP_SRC_*); a driver whose
  *         timestamps are not CLOCK_MONOTONIC gives UNKNOWN with the time of dequeue instead.
+ *   libcamera: START_OF_EXPOSURE from the request's SensorTimestamp, which libcamera defines as
+ *         the start of exposure of the sensor's first row; UNKNOWN (with the buffer's timestamp)
+ *         from a pipeline that does not report it.
  *   replay: what the recording says it was (UNKNOWN: frames.csv does not carry it). */
 typedef enum {
     RIGCAL_CAPTURE_TS_UNKNOWN = 0,
@@ -102,9 +106,9 @@ typedef enum {
 
 /* What probe finds out about a source without holding it. Strings are NUL-terminated. */
 typedef struct {
-    char backend[16];  /* "v4l2", "replay" */
-    char driver[32];   /* V4L2 driver name; "replay" for recordings */
-    char card[64];     /* device name; the recording folder for replay */
+    char backend[16];  /* "v4l2", "libcamera", "replay" */
+    char driver[32];   /* V4L2 driver name; "libcamera"; "replay" for recordings */
+    char card[64];     /* device name; libcamera's camera id; the recording folder for replay */
     char bus_info[64]; /* V4L2 bus_info (stable across reboots, e.g. "platform:vivid-000") */
     uint64_t frames;   /* replay: frames of this camera listed in the recording; V4L2: 0 */
 } rigcal_source_info_t;
