@@ -254,20 +254,22 @@ rigcal_status_t negotiate(rigcal_source_t *s, const rigcal_capture_config_t &wan
     sc.bufferCount = count;
     lc::CameraConfiguration::Status v = cfg->validate();
     rigcal_capture_pixfmt_t p = from_format(sc.pixelFormat);
+    /* A pipeline that leaves the stride unset packs its rows. */
+    unsigned stride = sc.stride ? sc.stride : sc.size.width * rigcal_frame_plane0_bpp_(p);
     if (v == lc::CameraConfiguration::Invalid || p == RIGCAL_CAPTURE_PIXFMT_NONE ||
         sc.size.width == 0 || sc.size.height == 0 ||
-        sc.stride < sc.size.width * rigcal_frame_plane0_bpp_(p)) {
+        stride < sc.size.width * rigcal_frame_plane0_bpp_(p)) {
         *result = RIGCAL_CAPTURE_CONFIG_INVALID;
         rigcal_source_fail_(s, RIGCAL_LOG_WARN, RIGCAL_STATUS_FORMAT,
                             "libcamera %s: the camera offers %s (stride %u), which rigcal cannot "
                             "read",
-                            c->id.c_str(), sc.toString().c_str(), sc.stride);
+                            c->id.c_str(), sc.toString().c_str(), stride);
         return RIGCAL_STATUS_OK;
     }
     got->width = (int32_t)sc.size.width;
     got->height = (int32_t)sc.size.height;
     got->pixfmt = p;
-    got->stride_bytes = sc.stride;
+    got->stride_bytes = stride;
     got->buffer_count = sc.bufferCount < 1                           ? 1
                         : sc.bufferCount > RIGCAL_SOURCE_MAX_BUFFERS ? RIGCAL_SOURCE_MAX_BUFFERS
                                                                      : sc.bufferCount;
