@@ -38,8 +38,8 @@ static const char help[] =
     "  -n, --frames N       stop after N frames (N pairs with two devices)\n"
     "  -t, --duration SEC   stop after SEC seconds\n"
     "  --size WxH           ask for this size (the device may adjust it: reported on stderr)\n"
-    "  --format FMT         ask for GREY, Y10, Y12, Y16, YUYV or NV12 (YUYV and NV12 are\n"
-    "                       recorded as their luma, 8-bit)\n"
+    "  --format FMT         ask for GREY, Y10, Y12, Y16, YUYV, NV12, RGB24 or BGR24 (all but\n"
+    "                       GREY and Y1x are recorded as their 8-bit luma)\n"
     "  --buffers N          buffers per device (default 4)\n"
     "  --tolerance-ms MS    two devices: largest timestamp difference of a pair (default 1)\n"
     "  --offset-ms MS|auto  two devices: t_right - t_left of a true pair (default 0); auto\n"
@@ -98,15 +98,17 @@ static void on_signal(int sig)
 static int parse_pixfmt(rigcal_capture_pixfmt_t *out, const char *text)
 {
     static const rigcal_capture_pixfmt_t all[] = {
-        RIGCAL_CAPTURE_PIXFMT_GREY, RIGCAL_CAPTURE_PIXFMT_Y10,  RIGCAL_CAPTURE_PIXFMT_Y12,
-        RIGCAL_CAPTURE_PIXFMT_Y16,  RIGCAL_CAPTURE_PIXFMT_YUYV, RIGCAL_CAPTURE_PIXFMT_NV12,
+        RIGCAL_CAPTURE_PIXFMT_GREY,  RIGCAL_CAPTURE_PIXFMT_Y10,   RIGCAL_CAPTURE_PIXFMT_Y12,
+        RIGCAL_CAPTURE_PIXFMT_Y16,   RIGCAL_CAPTURE_PIXFMT_YUYV,  RIGCAL_CAPTURE_PIXFMT_NV12,
+        RIGCAL_CAPTURE_PIXFMT_RGB24, RIGCAL_CAPTURE_PIXFMT_BGR24,
     };
     for (size_t i = 0; i < sizeof all / sizeof all[0]; i++)
         if (!strcmp(text, rigcal_capture_pixfmt_name(all[i]))) {
             *out = all[i];
             return 0;
         }
-    cli_error(0, CMD, "--format: '%s' is not one of GREY, Y10, Y12, Y16, YUYV, NV12", text);
+    cli_error(0, CMD, "--format: '%s' is not one of GREY, Y10, Y12, Y16, YUYV, NV12, RGB24, BGR24",
+              text);
     return -1;
 }
 

@@ -12,6 +12,9 @@ uint32_t rigcal_frame_plane0_bpp_(rigcal_capture_pixfmt_t pixfmt)
     case RIGCAL_CAPTURE_PIXFMT_Y16:
     case RIGCAL_CAPTURE_PIXFMT_YUYV:
         return 2;
+    case RIGCAL_CAPTURE_PIXFMT_RGB24:
+    case RIGCAL_CAPTURE_PIXFMT_BGR24:
+        return 3;
     default:
         return 1;
     }
@@ -28,7 +31,7 @@ static int host_is_little_endian(void)
 size_t rigcal_frame_convert_bytes_(rigcal_capture_pixfmt_t pixfmt, int32_t width, int32_t height)
 {
     size_t pixels = (size_t)width * (size_t)height;
-    if (pixfmt == RIGCAL_CAPTURE_PIXFMT_YUYV)
+    if (pixfmt == RIGCAL_CAPTURE_PIXFMT_YUYV || rigcal_frame_plane0_bpp_(pixfmt) == 3)
         return pixels;
     if (rigcal_frame_plane0_bpp_(pixfmt) == 2 && !host_is_little_endian())
         return pixels * 2;
@@ -46,6 +49,20 @@ void rigcal_frame_view_(rigcal_image_t *image, rigcal_capture_pixfmt_t pixfmt, c
             uint8_t *dst = convert + (size_t)y * (size_t)w;
             for (int32_t x = 0; x < w; x++)
                 dst[x] = row[2 * x];
+        }
+        rigcal_image_wrap(image, convert, w, h, (size_t)w, RIGCAL_IMAGE_GREY8, 8);
+        return;
+    }
+    if (rigcal_frame_plane0_bpp_(pixfmt) == 3) {
+        /* BT.601 luma in 8-bit fixed point (0.299, 0.587, 0.114 scaled by 256, summing to 256). */
+        int r = pixfmt == RIGCAL_CAPTURE_PIXFMT_RGB24 ? 0 : 2, b = 2 - r;
+        for (int32_t y = 0; y < h; y++) {
+            const uint8_t *row = base + (size_t)y * stride;
+            uint8_t *dst = convert + (size_t)y * (size_t)w;
+            for (int32_t x = 0; x < w; x++) {
+                const uint8_t *px = row + 3 * x;
+                dst[x] = (uint8_t)((77u * px[r] + 150u * px[1] + 29u * px[b] + 128u) >> 8);
+            }
         }
         rigcal_image_wrap(image, convert, w, h, (size_t)w, RIGCAL_IMAGE_GREY8, 8);
         return;

@@ -46,18 +46,22 @@ struct rigcal_libcamera {
 namespace
 {
 
-/* The formats rigcal reads, as libcamera names them. Y16 has no libcamera counterpart. */
+/* The formats rigcal reads, as libcamera names them. Y16 has no libcamera counterpart. A grey
+ * format is preferred (see open); the colour ones are for cameras that offer nothing else. */
 struct format_map_t {
     rigcal_capture_pixfmt_t pixfmt;
     const lc::PixelFormat *format;
 };
 
+/* libcamera follows DRM: RGB888 is B, G, R in memory (V4L2's BGR24), BGR888 is R, G, B. */
 const format_map_t k_formats[] = {
     {RIGCAL_CAPTURE_PIXFMT_GREY, &lc::formats::R8},
     {RIGCAL_CAPTURE_PIXFMT_Y10, &lc::formats::R10},
     {RIGCAL_CAPTURE_PIXFMT_Y12, &lc::formats::R12},
     {RIGCAL_CAPTURE_PIXFMT_YUYV, &lc::formats::YUYV},
     {RIGCAL_CAPTURE_PIXFMT_NV12, &lc::formats::NV12},
+    {RIGCAL_CAPTURE_PIXFMT_BGR24, &lc::formats::RGB888},
+    {RIGCAL_CAPTURE_PIXFMT_RGB24, &lc::formats::BGR888},
 };
 
 rigcal_capture_pixfmt_t from_format(const lc::PixelFormat &f)

@@ -90,7 +90,9 @@ static rigcal_status_t sys_fail(rigcal_source_t *s, const char *what)
     X(Y12, V4L2_PIX_FMT_Y12)                                                                       \
     X(Y16, V4L2_PIX_FMT_Y16)                                                                       \
     X(YUYV, V4L2_PIX_FMT_YUYV)                                                                     \
-    X(NV12, V4L2_PIX_FMT_NV12)
+    X(NV12, V4L2_PIX_FMT_NV12)                                                                     \
+    X(RGB24, V4L2_PIX_FMT_RGB24)                                                                   \
+    X(BGR24, V4L2_PIX_FMT_BGR24)
 
 static uint32_t to_fourcc(rigcal_capture_pixfmt_t p)
 {

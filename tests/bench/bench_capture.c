@@ -106,6 +106,8 @@ int main(int argc, char **argv)
     rc |= bench("Y12", RIGCAL_CAPTURE_PIXFMT_Y12, 0, frames);
     rc |= bench("Y16", RIGCAL_CAPTURE_PIXFMT_Y16, 0, frames);
     rc |= bench("YUYV (luma pass)", RIGCAL_CAPTURE_PIXFMT_YUYV, 0, frames);
+    rc |= bench("RGB24 (BT.601 luma pass)", RIGCAL_CAPTURE_PIXFMT_RGB24, 0, frames);
+    rc |= bench("BGR24 (BT.601 luma pass)", RIGCAL_CAPTURE_PIXFMT_BGR24, 0, frames);
     rc |= bench("Y10 (big-endian pass)", RIGCAL_CAPTURE_PIXFMT_Y10, 1, frames);
     rc |= bench("Y12 (big-endian pass)", RIGCAL_CAPTURE_PIXFMT_Y12, 1, frames);
     rc |= bench("Y16 (big-endian pass)", RIGCAL_CAPTURE_PIXFMT_Y16, 1, frames);

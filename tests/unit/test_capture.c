@@ -15,6 +15,7 @@
 #include "rigcal/capture.h"
 #include "rigcal/recording.h"
 
+#include "frame_view.h"
 #include "test_tmpdir.h"
 
 typedef struct {
@@ -202,6 +203,8 @@ static void test_capture_names(void **state)
     (void)state;
     assert_string_equal(rigcal_capture_pixfmt_name(RIGCAL_CAPTURE_PIXFMT_GREY), "GREY");
     assert_string_equal(rigcal_capture_pixfmt_name(RIGCAL_CAPTURE_PIXFMT_NV12), "NV12");
+    assert_string_equal(rigcal_capture_pixfmt_name(RIGCAL_CAPTURE_PIXFMT_BGR24), "BGR24");
+    assert_int_equal(rigcal_capture_pixfmt_bits(RIGCAL_CAPTURE_PIXFMT_RGB24), 8);
     assert_string_equal(rigcal_capture_pixfmt_name((rigcal_capture_pixfmt_t)99), "NONE");
     assert_int_equal(rigcal_capture_pixfmt_bits(RIGCAL_CAPTURE_PIXFMT_Y10), 10);
     assert_int_equal(rigcal_capture_pixfmt_bits(RIGCAL_CAPTURE_PIXFMT_Y12), 12);
@@ -215,6 +218,36 @@ static void test_capture_names(void **state)
     assert_string_equal(rigcal_source_state_name(NULL), "none");
 }
 
+/* The one-pass layouts: YUYV's even bytes, RGB24/BGR24 as BT.601 luma (77, 150, 29) / 256. */
+static void test_capture_conversion_passes(void **state)
+{
+    (void)state;
+    /* Two rows of two pixels, rows padded to 8 bytes: red, green / blue, white. */
+    const uint8_t rgb[16] = {255, 0, 0, 0, 255, 0, 9, 9, 0, 0, 255, 255, 255, 255, 9, 9};
+    const uint8_t bgr[16] = {0, 0, 255, 0, 255, 0, 9, 9, 255, 0, 0, 255, 255, 255, 9, 9};
+    uint8_t out[4];
+    rigcal_image_t im;
+    assert_int_equal(rigcal_frame_convert_bytes_(RIGCAL_CAPTURE_PIXFMT_RGB24, 2, 2), 4);
+    for (int k = 0; k < 2; k++) {
+        rigcal_frame_view_(&im, k ? RIGCAL_CAPTURE_PIXFMT_BGR24 : RIGCAL_CAPTURE_PIXFMT_RGB24,
+                           k ? bgr : rgb, 2, 2, 8, out);
+        assert_ptr_equal(im.data, out);
+        assert_int_equal(im.format, RIGCAL_IMAGE_GREY8);
+        assert_int_equal(im.stride_bytes, 2);
+        assert_int_equal(out[0], (77 * 255 + 128) >> 8);  /* 77 */
+        assert_int_equal(out[1], (150 * 255 + 128) >> 8); /* 149 */
+        assert_int_equal(out[2], (29 * 255 + 128) >> 8);  /* 29 */
+        assert_int_equal(out[3], 255);                    /* the weights sum to 256 */
+    }
+    const uint8_t yuyv[8] = {10, 128, 20, 128, 30, 64, 40, 192};
+    rigcal_frame_view_(&im, RIGCAL_CAPTURE_PIXFMT_YUYV, yuyv, 2, 2, 4, out);
+    assert_memory_equal(out, ((const uint8_t[]){10, 20, 30, 40}), 4);
+    /* GREY is the device's memory itself. */
+    rigcal_frame_view_(&im, RIGCAL_CAPTURE_PIXFMT_GREY, rgb, 2, 2, 8, NULL);
+    assert_ptr_equal(im.data, rgb);
+    assert_int_equal(im.stride_bytes, 8);
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
@@ -222,6 +255,7 @@ int main(void)
         cmocka_unit_test(test_capture_buffers_are_lent_and_returned),
         cmocka_unit_test(test_capture_config_arguments),
         cmocka_unit_test(test_capture_names),
+        cmocka_unit_test(test_capture_conversion_passes),
     };
     return cmocka_run_group_tests(tests, setup, teardown);
 }

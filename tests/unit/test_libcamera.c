@@ -1,7 +1,6 @@
 /* SPDX-License-Identifier: MIT */
 /* The libcamera backend without a camera: format mapping, the manager rule, lookups, states.
- * Streaming needs a camera libcamera can drive with a luma format, which these machines lack
- * (see the feature summary): those paths are not exercised here. */
+ * Streaming from a real camera (libcamera's vimc pipeline) is tested in the VM suite. */
 #include <setjmp.h>
 #include <stdarg.h>
 #include <stddef.h>
@@ -37,17 +36,21 @@ static void test_libcamera_format_mapping(void **state)
     /* Packed 10-bit raw has the same fourcc as R10 but another layout: not readable. */
     assert_int_equal(rigcal_libcamera_pixfmt_from_fourcc_(FOURCC('R', '1', '0', ' '), MOD_CSI2P),
                      RIGCAL_CAPTURE_PIXFMT_NONE);
-    /* Colour (vimc's only formats) and Bayer are not luma layouts. */
-    assert_int_equal(rigcal_libcamera_pixfmt_from_fourcc_(FOURCC('B', 'G', '2', '4'), 0),
-                     RIGCAL_CAPTURE_PIXFMT_NONE);
+    /* libcamera's RGB888 (DRM order: B, G, R in memory) is V4L2's BGR24, and BGR888 is RGB24. */
     assert_int_equal(rigcal_libcamera_pixfmt_from_fourcc_(FOURCC('R', 'G', '2', '4'), 0),
+                     RIGCAL_CAPTURE_PIXFMT_BGR24);
+    assert_int_equal(rigcal_libcamera_pixfmt_from_fourcc_(FOURCC('B', 'G', '2', '4'), 0),
+                     RIGCAL_CAPTURE_PIXFMT_RGB24);
+    /* Bayer and 32-bit RGB are not read. */
+    assert_int_equal(rigcal_libcamera_pixfmt_from_fourcc_(FOURCC('X', 'R', '2', '4'), 0),
                      RIGCAL_CAPTURE_PIXFMT_NONE);
     assert_int_equal(rigcal_libcamera_pixfmt_from_fourcc_(FOURCC('B', 'A', '8', '1'), 0),
                      RIGCAL_CAPTURE_PIXFMT_NONE);
     /* Every mapped layout maps back; Y16 has no libcamera format. */
     const rigcal_capture_pixfmt_t mapped[] = {
-        RIGCAL_CAPTURE_PIXFMT_GREY, RIGCAL_CAPTURE_PIXFMT_Y10,  RIGCAL_CAPTURE_PIXFMT_Y12,
-        RIGCAL_CAPTURE_PIXFMT_YUYV, RIGCAL_CAPTURE_PIXFMT_NV12,
+        RIGCAL_CAPTURE_PIXFMT_GREY,  RIGCAL_CAPTURE_PIXFMT_Y10,  RIGCAL_CAPTURE_PIXFMT_Y12,
+        RIGCAL_CAPTURE_PIXFMT_YUYV,  RIGCAL_CAPTURE_PIXFMT_NV12, RIGCAL_CAPTURE_PIXFMT_RGB24,
+        RIGCAL_CAPTURE_PIXFMT_BGR24,
     };
     for (size_t i = 0; i < sizeof mapped / sizeof mapped[0]; i++)
         assert_int_equal(

@@ -32,14 +32,18 @@ typedef struct rigcal_source rigcal_source_t;
 
 /* X(NAME, bits per luma sample, four-character code). The pixel layouts a source can deliver.
  * Every one becomes a grey image view: GREY and Y10/Y12/Y16 as they are (GREY8 / GREY16 with
- * `bits`), NV12 by its luma plane (no copy), YUYV by one pass that extracts the luma. */
+ * `bits`), NV12 by its luma plane (no copy), YUYV by one pass that extracts the luma, RGB24
+ * (bytes R, G, B) and BGR24 (B, G, R) by one pass computing BT.601 luma,
+ * Y = (77 R + 150 G + 29 B + 128) / 256 (for colour cameras, e.g. libcamera's vimc). */
 #define RIGCAL_CAPTURE_PIXFMT_LIST(X)                                                              \
     X(GREY, 8, "GREY")                                                                             \
     X(Y10, 10, "Y10 ")                                                                             \
     X(Y12, 12, "Y12 ")                                                                             \
     X(Y16, 16, "Y16 ")                                                                             \
     X(YUYV, 8, "YUYV")                                                                             \
-    X(NV12, 8, "NV12")
+    X(NV12, 8, "NV12")                                                                             \
+    X(RGB24, 8, "RGB3")                                                                            \
+    X(BGR24, 8, "BGR3")
 
 typedef enum {
     RIGCAL_CAPTURE_PIXFMT_NONE = 0,

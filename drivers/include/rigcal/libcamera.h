@@ -58,15 +58,16 @@ RIGCAL_API void rigcal_libcamera_params_init(rigcal_libcamera_params_t *params);
  *   try_config  CameraConfiguration::validate: Valid, Adjusted (the config is rewritten with what
  *               libcamera would use), Invalid; INVALID also when libcamera answers with a layout
  *               rigcal cannot read (R8 is GREY, R10/R12 are Y10/Y12 in 16-bit little-endian
- *               containers, YUYV, NV12; packed raw and colour formats are not). Y16 has no
- *               libcamera format: asking for it leaves the camera's choice (ADJUSTED).
+ *               containers, YUYV, NV12, and RGB888/BGR888 are BGR24/RGB24; packed raw, Bayer
+ *               and other colour formats are not). Y16 has no libcamera format: asking for it
+ *               leaves the camera's choice (ADJUSTED).
  *   configure   validate, Camera::configure, FrameBufferAllocator and mmap of the buffers (the
  *               granted count is libcamera's bufferCount), one Request per buffer.
  *   start       Camera::start and every request queued.
  *   dequeue     waits up to the timeout for a completed request. GREY, NV12 (luma plane) and,
  *               on little-endian hosts, Y10/Y12 are views of the mapped buffer (no copy); YUYV
- *               takes one pass. The sequence is the buffer's FrameMetadata::sequence, extended to
- *               64 bits (gaps give dropped_before). The timestamp is the request's
+ *               and RGB take one pass. The sequence is the buffer's FrameMetadata::sequence,
+ * extended to 64 bits (gaps give dropped_before). The timestamp is the request's
  *               controls::SensorTimestamp, which libcamera defines as the start of exposure of
  *               the sensor's first row: ts_source START_OF_EXPOSURE. A pipeline that does not
  *               report it gives the buffer's FrameMetadata::timestamp with ts_source UNKNOWN.
