@@ -141,10 +141,13 @@ static rigcal_status_t open_and_query(rigcal_source_t *s, int *fd_out, struct v4
         return sys_fail(s, "open");
     memset(cap, 0, sizeof *cap);
     if (xioctl(fd, VIDIOC_QUERYCAP, cap) == -1) {
+        /* ENOTTY: the kernel's "no such ioctl for this file". qemu-user answers ENOSYS for an
+         * ioctl it does not translate, which for QUERYCAP means the same to us. */
         rigcal_status_t st =
-            errno == ENOTTY ? rigcal_source_fail_(s, RIGCAL_LOG_ERROR, RIGCAL_STATUS_UNSUPPORTED,
-                                                  "%s: not a V4L2 device", v->path)
-                            : sys_fail(s, "VIDIOC_QUERYCAP");
+            errno == ENOTTY || errno == ENOSYS
+                ? rigcal_source_fail_(s, RIGCAL_LOG_ERROR, RIGCAL_STATUS_UNSUPPORTED,
+                                      "%s: not a V4L2 device", v->path)
+                : sys_fail(s, "VIDIOC_QUERYCAP");
         close(fd);
         return st;
     }

@@ -32,7 +32,7 @@ static void test_cli_every_command_has_help(void **state)
     static run_t r;
     for (int i = 0; i < n; i++) {
         char args[64];
-        snprintf(args, sizeof args, "%s --help", names[i]);
+        snprintf(args, sizeof args, "%.31s --help", names[i]);
         run(&r, args);
         assert_int_equal(r.status, 0);
         assert_non_null(strstr(r.out, "usage: rigcal"));
@@ -48,7 +48,7 @@ static void test_cli_unknown_option_is_an_error(void **state)
     static run_t r;
     for (int i = 0; i < n; i++) {
         char args[96];
-        snprintf(args, sizeof args, "%s --no-such-option", names[i]);
+        snprintf(args, sizeof args, "%.31s --no-such-option", names[i]);
         run(&r, args);
         assert_int_equal(r.status, 2);
         assert_non_null(strstr(r.err, "--no-such-option"));
