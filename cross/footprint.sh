@@ -37,7 +37,7 @@ load_tree() {
             arm*) emulator=(qemu-arm) ;;
             *) die "$1: no qemu-user known for $triple" ;;
         esac
-        emulator+=(-L "/usr/$triple")
+        emulator+=(-L /) # as the toolchain files: multiarch ld.so + libc
     fi
 }
 
