@@ -91,32 +91,49 @@ static void make_pairs(double *ul, double *ur, size_t n, const rigcal_triangulat
     }
 }
 
-/* Pairs per second of rigcal_triangulate_batch over `n` pairs, repeated for at least `min_s`
- * seconds of thread CPU time. */
-static double rate(const rigcal_triangulator_t *tri, rigcal_triangulate_method_t method,
-                   const double *ul, const double *ur, size_t n, double *xyz, double *err,
-                   double min_s, size_t *failed)
+static int cmp_double(const void *a, const void *b)
 {
-    size_t done = 0;
-    double t0 = cpu_s(), t = 0;
-    do {
-        rigcal_triangulate_batch(xyz, err, failed, tri, method, ul, ur, n);
-        done += n;
-        t = cpu_s() - t0;
-    } while (t < min_s);
-    return (double)done / t;
+    const double x = *(const double *)a, y = *(const double *)b;
+    return x < y ? -1 : x > y;
+}
+
+#define TRIALS 5
+
+/* Pairs per second of rigcal_triangulate_batch over `n` pairs: `trials` trials, each repeating
+ * the batch for at least `min_s` seconds of thread CPU time. `best` receives the fastest trial
+ * (the least disturbed by other processes on a shared machine); returns the median. */
+static double rate(double *best, const rigcal_triangulator_t *tri,
+                   rigcal_triangulate_method_t method, const double *ul, const double *ur, size_t n,
+                   double *xyz, double *err, double min_s, int trials, size_t *failed)
+{
+    double r[TRIALS];
+    for (int k = 0; k < trials; ++k) {
+        size_t done = 0;
+        double t0 = cpu_s(), t = 0;
+        do {
+            rigcal_triangulate_batch(xyz, err, failed, tri, method, ul, ur, n);
+            done += n;
+            t = cpu_s() - t0;
+        } while (t < min_s);
+        r[k] = (double)done / t;
+    }
+    qsort(r, (size_t)trials, sizeof r[0], cmp_double);
+    *best = r[trials - 1];
+    return r[trials / 2];
 }
 
 static void run_throughput(int quick)
 {
     const size_t n = 100000;
-    const double min_s = quick ? 0.02 : 1.0;
+    const double min_s = quick ? 0.02 : 0.3;
+    const int trials = quick ? 1 : TRIALS;
     double *ul = malloc(2 * n * sizeof *ul), *ur = malloc(2 * n * sizeof *ur);
     double *xyz = malloc(3 * n * sizeof *xyz), *err = malloc(n * sizeof *err);
     printf("== throughput: rigcal_triangulate_batch over %zu pairs (0.4-4 m, 0.3 px noise), "
-           "single thread, thread CPU time, >= %.2f s per figure\n",
-           n, min_s);
-    printf("  %-22s %-9s %16s %16s %8s\n", "rig", "method", "with error", "xyz only", "failed");
+           "single thread, thread CPU time; median and best of %d trials of >= %.2f s\n",
+           n, trials, min_s);
+    printf("  %-24s %-9s %22s %22s %7s\n", "rig", "method", "with error (M/s)", "xyz only (M/s)",
+           "failed");
     for (int distorted = 0; distorted < 2; ++distorted) {
         rigcal_rig_t rig = make_rig(distorted);
         rigcal_triangulator_t tri;
@@ -124,11 +141,14 @@ static void run_throughput(int quick)
         make_pairs(ul, ur, n, &tri);
         for (int m = 0; m < N_METHODS; ++m) {
             size_t failed = 0;
-            const double with_err = rate(&tri, methods[m], ul, ur, n, xyz, err, min_s, &failed);
-            const double xyz_only = rate(&tri, methods[m], ul, ur, n, xyz, NULL, min_s, NULL);
-            printf("  %-22s %-9s %10.2f M/s   %10.2f M/s   %8zu\n",
-                   distorted ? "brown5 (k1 -0.2 k2 0.06)" : "pinhole", method_names[m],
-                   with_err * 1e-6, xyz_only * 1e-6, failed);
+            double best_err, best_xyz;
+            const double with_err =
+                rate(&best_err, &tri, methods[m], ul, ur, n, xyz, err, min_s, trials, &failed);
+            const double xyz_only =
+                rate(&best_xyz, &tri, methods[m], ul, ur, n, xyz, NULL, min_s, trials, NULL);
+            printf("  %-24s %-9s %8.2f (best %6.2f) %8.2f (best %6.2f) %7zu\n",
+                   distorted ? "brown5 k1 -0.2 k2 0.06" : "pinhole", method_names[m],
+                   with_err * 1e-6, best_err * 1e-6, xyz_only * 1e-6, best_xyz * 1e-6, failed);
         }
     }
     free(ul);
