@@ -221,6 +221,32 @@ static void test_triangulate_exact_recovery_distorted(void **state)
     check_exact_recovery(1, 1e-6);
 }
 
+/* The undistorted fast path (no Newton iteration, inline pinhole) gives what the general path
+ * through rigcal_camera_unproject / rigcal_camera_project gives for the same cameras, to
+ * rounding (the general path differs only in its order of operations). */
+static void test_triangulate_fast_path_matches_general(void **state)
+{
+    (void)state;
+    rigcal_triangulator_t fast = make_tri(0), general = fast;
+    general.distorted = 1;
+    rng_t rng = {0xfa57u};
+    for (int m = 0; m < N_METHODS; ++m) {
+        for (int k = 0; k < 500; ++k) {
+            double p[3], ul[2], ur[2], xf[3], xg[3], ef, eg;
+            random_point(p, ul, ur, &rng, &fast);
+            ul[0] += rng_gauss(&rng);
+            ur[1] += rng_gauss(&rng);
+            assert_int_equal(rigcal_triangulate(xf, &ef, &fast, methods[m], ul, ur),
+                             RIGCAL_STATUS_OK);
+            assert_int_equal(rigcal_triangulate(xg, &eg, &general, methods[m], ul, ur),
+                             RIGCAL_STATUS_OK);
+            for (int j = 0; j < 3; ++j)
+                assert_true(fabs(xf[j] - xg[j]) <= 1e-9 * p[2]);
+            assert_true(fabs(ef - eg) <= 1e-9);
+        }
+    }
+}
+
 /* ---- optimal vs linear ----------------------------------------------------------------------- */
 
 /* Over many noisy correspondences (Gaussian pixel noise, 0.1 to 3 px), OPTIMAL's reprojection
@@ -673,6 +699,7 @@ int main(void)
         cmocka_unit_test(test_triangulate_init_essential_and_checks),
         cmocka_unit_test(test_triangulate_exact_recovery_pinhole),
         cmocka_unit_test(test_triangulate_exact_recovery_distorted),
+        cmocka_unit_test(test_triangulate_fast_path_matches_general),
         cmocka_unit_test(test_triangulate_optimal_never_worse_pinhole),
         cmocka_unit_test(test_triangulate_optimal_never_worse_distorted),
         cmocka_unit_test(test_triangulate_optimal_never_worse_rectified),
