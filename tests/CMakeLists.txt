@@ -65,6 +65,7 @@ if(RIGCAL_BUILD_APPS)
   endfunction()
   rigcal_cli_test(cli LIBS rigcal_imageio)
   rigcal_cli_test(cli_rig)
+  rigcal_cli_test(cli_triangulate)
   add_subdirectory(bench)
 endif()
 

@@ -10,6 +10,7 @@ static const cli_command_t *const commands[] = {
     &cli_cmd_calibrate,
     &cli_cmd_render,
     &cli_cmd_export,
+    &cli_cmd_triangulate,
 };
 #define N_COMMANDS (sizeof commands / sizeof commands[0])
 

@@ -20,15 +20,16 @@ typedef struct {
     char err[8192];
 } run_t;
 
-/* Runs `rigcal ARGS` through the shell, capturing stdout and stderr into files. */
-static void run(run_t *r, const char *args)
+/* Runs `rigcal ARGS` through the shell with standard input from `stdin_path`, capturing stdout
+ * and stderr into files. */
+static void run_with_stdin(run_t *r, const char *args, const char *stdin_path)
 {
     char cmd[4096];
     char outp[] = "/tmp/rigcal_cli_out_XXXXXX", errp[] = "/tmp/rigcal_cli_err_XXXXXX";
     int fo = mkstemp(outp), fe = mkstemp(errp);
     assert_true(fo >= 0 && fe >= 0);
-    snprintf(cmd, sizeof cmd, "%s '%s' %s >%s 2>%s </dev/null", RIGCAL_EXE_PREFIX, RIGCAL_EXE, args,
-             outp, errp);
+    snprintf(cmd, sizeof cmd, "%s '%s' %s >%s 2>%s <'%s'", RIGCAL_EXE_PREFIX, RIGCAL_EXE, args,
+             outp, errp, stdin_path);
     int st = system(cmd);
     assert_true(WIFEXITED(st));
     r->status = WEXITSTATUS(st);
@@ -42,6 +43,12 @@ static void run(run_t *r, const char *args)
     fclose(f);
     remove(outp);
     remove(errp);
+}
+
+/* Runs `rigcal ARGS` with standard input from /dev/null. */
+static inline void run(run_t *r, const char *args)
+{
+    run_with_stdin(r, args, "/dev/null");
 }
 
 #endif
