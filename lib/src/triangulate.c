@@ -2,7 +2,6 @@
 /* Onboard triangulation: undistortion, linear (DLT), optimal (Lindstrom niter2) and midpoint. */
 #include "rigcal/triangulate.h"
 
-#include <float.h>
 #include <math.h>
 #include <string.h>
 
@@ -177,24 +176,14 @@ static rigcal_status_t solve_linear(double xyz[3], const rigcal_triangulator_t *
     /* C = adj(A), row-major: Eberly's cofactors with a00 = a11 = -1, a02 = x1, a12 = y1 and the
      * other entries of rows 0 and 1 zero. */
     const double x = x1[0], y = x1[1];
+    /* clang-format off */
     const double cm[16] = {
-        -c5 - y * c4,
-        x * c4,
-        a3[3] * x,
-        -a2[3] * x,
-        y * c2,
-        -c5 - x * c2,
-        a3[3] * y,
-        -a2[3] * y,
-        c2,
-        c4,
-        a3[3],
-        -a2[3],
-        -c1 - y * c0,
-        -c3 + x * c0,
-        -a3[0] * x - a3[1] * y - a3[2],
-        a2[0] * x + a2[1] * y + a2[2],
+        -c5 - y * c4, x * c4,       a3[3] * x,                      -a2[3] * x,
+        y * c2,       -c5 - x * c2, a3[3] * y,                      -a2[3] * y,
+        c2,           c4,           a3[3],                          -a2[3],
+        -c1 - y * c0, -c3 + x * c0, -a3[0] * x - a3[1] * y - a3[2], a2[0] * x + a2[1] * y + a2[2],
     };
+    /* clang-format on */
     /* Start from C's largest column. */
     int best = 0;
     double best_n2 = -1;
@@ -238,8 +227,8 @@ static rigcal_status_t solve_linear(double xyz[3], const rigcal_triangulator_t *
             break;
         last_change = change;
     }
-    /* A finite point needs W != 0; W of the wrong sign puts it behind the cameras (caught by the
-     * caller's depth test once the sign is fixed here). */
+    /* The vector's sign is free: take W > 0, so that a point behind the cameras shows as a
+     * negative depth in the caller's test. W near 0 is a point at infinity. */
     if (v[3] < 0) {
         for (int i = 0; i < 4; ++i)
             v[i] = -v[i];
@@ -266,8 +255,8 @@ static rigcal_status_t solve_linear(double xyz[3], const rigcal_triangulator_t *
  * [d_r 1] F [d_l 1]^T = 0 with F = T_r^T E T_l, T = [D x0; 0 1], the measured point is d = 0,
  * and niter2's corrections are pixel displacements. Without distortion this is exactly niter2
  * on the pixel fundamental matrix; with distortion, the lens's change of scale across a
- * correction (a fraction of a pixel) is the only approximation. The corrected points satisfy
- * the constraint and are intersected exactly. */
+ * correction is the only approximation, and polish_pixel() removes it. The corrected points
+ * satisfy the constraint and are intersected exactly. */
 static rigcal_status_t solve_optimal(double xyz[3], const rigcal_triangulator_t *tri,
                                      const double x1[2], const double d1[4], const double x2[2],
                                      const double d2[4])
