@@ -52,9 +52,10 @@ if(RIGCAL_WITH_LIBCAMERA)
   endif()
 endif()
 if(RIGCAL_CAPTURE_LIBCAMERA)
-  set(RIGCAL_LIBCAMERA_NOTE "libcamera ${LIBCAMERA_VERSION} capture backend; tested here by unit \
-tests (format mapping, states, camera lookup) only: libcamera's vimc pipeline handler offers \
-only RGB888/BGR888, none of the luma formats the backend reads, and Debian's kernel has no vimc")
+  set(RIGCAL_LIBCAMERA_NOTE "libcamera ${LIBCAMERA_VERSION} capture backend; tested against \
+libcamera's vimc pipeline in the VM suite (vimc built from linux-source: Debian's kernel lacks \
+it; vimc gives only RGB888/BGR888, so the luma formats are tested by unit tests); camera removal \
+is untested (libcamera 0.0.3 reported no removal of vimc there)")
 else()
   set(RIGCAL_LIBCAMERA_NOTE "libcamera capture backend (needs libcamera-dev)")
 endif()

@@ -20,4 +20,18 @@ set_target_properties(vm_capture PROPERTIES LINKER_LANGUAGE C)
 add_test(NAME vm_capture
          COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/run-vm-tests.sh $<TARGET_FILE:vm_capture>
                  ${CMAKE_CURRENT_BINARY_DIR}/cache)
-set_tests_properties(vm_capture PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 900 LABELS "vm")
+set_tests_properties(vm_capture PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 900 LABELS "vm"
+                                            RESOURCE_LOCK vm)
+
+# libcamera's vimc pipeline on the vimc module: runs in a chroot of this machine's root, so the
+# program is linked as usual.
+if(RIGCAL_CAPTURE_LIBCAMERA)
+  add_executable(vm_libcamera vm_libcamera.c)
+  rigcal_target_defaults(vm_libcamera)
+  target_link_libraries(vm_libcamera PRIVATE rigcal_capture)
+  add_test(NAME vm_libcamera
+           COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/run-vm-tests.sh $<TARGET_FILE:vm_libcamera>
+                   ${CMAKE_CURRENT_BINARY_DIR}/cache libcamera)
+  set_tests_properties(vm_libcamera PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 900 LABELS "vm"
+                                               RESOURCE_LOCK vm)
+endif()

@@ -19,29 +19,7 @@
 #include "rigcal/recording.h"
 #include "rigcal/sync.h"
 #include "rigcal/v4l2.h"
-
-/* No cmocka here: the program must link statically and run with nothing but the kernel. Each
- * check prints one line; the summary line is what run-vm-tests.sh parses. */
-static int failures;
-static int checks;
-
-#define CHECK(cond, ...)                                                                           \
-    do {                                                                                           \
-        checks++;                                                                                  \
-        if (!(cond)) {                                                                             \
-            failures++;                                                                            \
-            printf("FAIL %s:%d: %s: ", __func__, __LINE__, #cond);                                 \
-            printf(__VA_ARGS__);                                                                   \
-            printf("\n");                                                                          \
-        }                                                                                          \
-    } while (0)
-
-static int64_t now_ns(void)
-{
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
-}
+#include "vm_check.h"
 
 /* Sets a vivid control found by name on a second descriptor: the source's own is private, and
  * V4L2 controls belong to the device, not to a file handle. */
