@@ -27,29 +27,16 @@
 
 extern char **environ;
 
-typedef struct {
-    char root[64];
-    char path[160];
-    unsigned n;
-} fixture_t;
+typedef test_tmpdir_fixture_t fixture_t;
 
 static int setup(void **state)
 {
-    fixture_t *f = calloc(1, sizeof *f);
-    if (!f)
-        return -1;
-    if (test_tmpdir_make(f->root, sizeof f->root, "record"))
-        return -1;
-    *state = f;
-    return 0;
+    return test_tmpdir_fixture_setup(state, "record");
 }
 
 static int teardown(void **state)
 {
-    fixture_t *f = *state;
-    test_tmpdir_remove(f->root);
-    free(f);
-    return 0;
+    return test_tmpdir_fixture_teardown(state);
 }
 
 static char *new_dir(fixture_t *f, char *out, size_t cap)

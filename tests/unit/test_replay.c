@@ -19,29 +19,16 @@
 
 #include "test_tmpdir.h"
 
-typedef struct {
-    char root[64];
-    char path[160];
-    unsigned n;
-} fixture_t;
+typedef test_tmpdir_fixture_t fixture_t;
 
 static int setup(void **state)
 {
-    fixture_t *f = calloc(1, sizeof *f);
-    if (!f)
-        return -1;
-    if (test_tmpdir_make(f->root, sizeof f->root, "replay"))
-        return -1;
-    *state = f;
-    return 0;
+    return test_tmpdir_fixture_setup(state, "replay");
 }
 
 static int teardown(void **state)
 {
-    fixture_t *f = *state;
-    test_tmpdir_remove(f->root);
-    free(f);
-    return 0;
+    return test_tmpdir_fixture_teardown(state);
 }
 
 /* A fresh folder name under the fixture's root for each recording. */

@@ -31,4 +31,31 @@ static inline void test_tmpdir_remove(const char *root)
     nftw(root, test_tmpdir_rm_entry_, 16, FTW_DEPTH | FTW_PHYS);
 }
 
+/* The cmocka fixture of tests that make many recordings: a root folder and a counter for fresh
+ * folder names under it. */
+typedef struct {
+    char root[64];
+    char path[160];
+    unsigned n;
+} test_tmpdir_fixture_t;
+
+static inline int test_tmpdir_fixture_setup(void **state, const char *tag)
+{
+    test_tmpdir_fixture_t *f = calloc(1, sizeof *f);
+    if (!f || test_tmpdir_make(f->root, sizeof f->root, tag)) {
+        free(f);
+        return -1;
+    }
+    *state = f;
+    return 0;
+}
+
+static inline int test_tmpdir_fixture_teardown(void **state)
+{
+    test_tmpdir_fixture_t *f = *state;
+    test_tmpdir_remove(f->root);
+    free(f);
+    return 0;
+}
+
 #endif
