@@ -17,6 +17,9 @@ add_library(rigcal
   src/calib_geom.cpp
   src/calib_solve.cpp
   src/calib_global.cpp
+  src/stereo.cpp
+  src/stereo_init.cpp
+  src/stereo_solve.cpp
 )
 add_library(rigcal::rigcal ALIAS rigcal)
 rigcal_target_defaults(rigcal)

@@ -37,6 +37,7 @@ if(RIGCAL_BUILD_APPS) # the photos are decoded by the apps' image reader
 endif()
 rigcal_add_test(rigfile)
 rigcal_add_test(calib)
+rigcal_add_test(stereo)
 rigcal_add_test(capture LIBS rigcal_capture)
 rigcal_add_test(replay LIBS rigcal_capture)
 rigcal_add_test(sync LIBS rigcal_capture)

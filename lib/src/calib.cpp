@@ -334,8 +334,7 @@ rigcal_status_t calibrate(rigcal_calib_result_t *res, rigcal_calib_view_result_t
             return fail(res, log, lst, "local stage: a point fell behind the camera");
         if (prm.outlier_sigmas <= 0 || pass == 3) // the last pass only refits
             break;
-        // Outliers: residual above outlier_sigmas robust sigmas. The 2-D residual norm of
-        // Gaussian noise is Rayleigh distributed, median sigma sqrt(2 ln 2) = 1.1774 sigma.
+        // Outliers: residual above outlier_sigmas robust sigmas.
         std::vector<double> rn;
         std::vector<std::pair<size_t, size_t>> where;
         for (size_t j = 0; j < n_views; j++)
@@ -350,10 +349,7 @@ rigcal_status_t calibrate(rigcal_calib_result_t *res, rigcal_calib_view_result_t
                     std::hypot(uv[0] - views[j].points[i].uv[0], uv[1] - views[j].points[i].uv[1]));
                 where.emplace_back(j, i);
             }
-        std::vector<double> sorted = rn;
-        std::nth_element(sorted.begin(), sorted.begin() + (long)(sorted.size() / 2), sorted.end());
-        double sig = sorted[sorted.size() / 2] / 1.1774;
-        double thr = std::max(prm.outlier_sigmas * sig, prm.outlier_min_px);
+        double thr = outlier_threshold(rn, prm.outlier_sigmas, prm.outlier_min_px);
         size_t newly = 0;
         for (size_t k = 0; k < rn.size(); k++)
             if (rn[k] > thr) {

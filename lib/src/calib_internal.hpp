@@ -57,6 +57,21 @@ struct State {
     std::vector<Pose> rt;
 };
 
+using RowJ = Eigen::Matrix<double, 2, Eigen::Dynamic, Eigen::RowMajor, 2, RIGCAL_CAMERA_MAX_PARAMS>;
+
+// The 2 x free Jacobian (row-major into `jp`) of a projection w.r.t. the free intrinsics, from
+// rigcal_camera_project's 2 x n_params `dparams` (fy tied to fx with equal aspect).
+void free_jacobian(double *jp, const double *dparams, const Problem &p);
+
+// `out` = `cam` with `delta` added to its free intrinsics; false if that is no valid camera.
+bool add_free(rigcal_camera_t &out, const rigcal_camera_t &cam, const Problem &p,
+              const double *delta);
+
+// The outlier threshold on 2-D residual norms: `sigmas` robust sigmas (the median norm of
+// Gaussian noise is Rayleigh distributed: median = sqrt(2 ln 2) sigma = 1.1774 sigma), at least
+// `min_px`.
+double outlier_threshold(std::vector<double> norms, double sigmas, double min_px);
+
 // Robust loss rho(r^2) (so that rho = r^2 for the squared loss) and its IRLS weight rho'(r^2).
 double loss_rho(const Problem &p, double r2);
 double loss_weight(const Problem &p, double r2);
@@ -66,6 +81,60 @@ struct LmReport {
     double cost = 0;
     bool converged = false;
 };
+
+// ---- Block least squares: the solver shared by the mono and stereo fits ----------------------
+// Parameters are a core (intrinsics; for a rig also the relative pose) and independent blocks of
+// 6 (the target's pose per view), the structure bundle adjustment has.
+using Mat6 = Eigen::Matrix<double, 6, 6>;
+using Vec6 = Eigen::Matrix<double, 6, 1>;
+using MatX6 = Eigen::Matrix<double, Eigen::Dynamic, 6>;
+
+// The normal equations J^T W J, J^T W r in block form (Triggs et al., "Bundle adjustment - a
+// modern synthesis", 2000, sec. 6.1): U core x core, W_j core x block j, V_j block j x block j.
+struct Normal {
+    Eigen::MatrixXd u;
+    std::vector<MatX6> w;
+    std::vector<Mat6> v;
+    Eigen::VectorXd gi;
+    std::vector<Vec6> gp;
+    double cost = 0; // robust cost sum rho
+    double ssr = 0;  // plain sum of squared residuals
+    size_t n_points = 0;
+    void reset(Eigen::Index core, size_t blocks);
+};
+
+// A problem the block solver can minimise. It keeps a current state and one candidate.
+class BlockProblem
+{
+  public:
+    virtual ~BlockProblem() = default;
+    // The normal equations at the current state; robust = false gives plain least squares (for
+    // the covariance). False when a residual cannot be evaluated (a point behind a camera).
+    virtual bool build(Normal &ne, bool robust) const = 0;
+    // Sets the candidate to the current state plus the step and returns its robust cost
+    // (infinity when the step leaves the valid domain).
+    virtual double try_step(const Eigen::VectorXd &core, const std::vector<Vec6> &blocks) = 0;
+    // The last candidate becomes the current state.
+    virtual void accept() = 0;
+};
+
+// Levenberg-Marquardt (Marquardt's diagonal damping) with the blocks eliminated by the Schur
+// complement. OK, NOCONVERGE (iteration limit with the cost still falling), DEGENERATE (no
+// valid start).
+rigcal_status_t lm_blocks(BlockProblem &bp, LmReport &report, int max_iterations);
+
+struct BlockCovariance {
+    Eigen::MatrixXd core;        // core x core
+    std::vector<Mat6> block;     // per block
+    double sigma2 = 0;           // residual variance per coordinate
+    int undetermined_core = -1;  // core index the data cannot determine
+    int undetermined_block = -1; // block the data cannot determine
+};
+
+// sigma^2 (J^T J)^-1 from plain normal equations `ne` (built with robust = false), sigma^2 =
+// ssr / dof; the core block is the inverse of the Schur complement. DEGENERATE (an undetermined
+// index set) when a Jacobi-scaled block has a relative eigenvalue below 1e-12, or dof <= 0.
+rigcal_status_t block_covariance(BlockCovariance &c, const Normal &ne, double dof);
 
 // Levenberg-Marquardt (Marquardt's diagonal damping) over the free intrinsics and every pose,
 // with the pose blocks eliminated by the Schur complement. Returns OK, NOCONVERGE (iteration

@@ -13,6 +13,7 @@
  * (0.133596 px). LM is the default: each iteration uses the Gauss-Newton curvature that the
  * quasi-Newton methods have to learn, and the Schur complement keeps it linear in the views. */
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 
@@ -22,38 +23,14 @@ namespace rigcal_calib
 namespace
 {
 
-using Mat6 = Eigen::Matrix<double, 6, 6>;
-using Vec6 = Eigen::Matrix<double, 6, 1>;
-using MatX6 = Eigen::Matrix<double, Eigen::Dynamic, 6>;
 constexpr int kMaxP = RIGCAL_CAMERA_MAX_PARAMS;
-using RowJ = Eigen::Matrix<double, 2, Eigen::Dynamic, Eigen::RowMajor, 2, kMaxP>;
-
-// The normal equations J^T W J, J^T W r in block form (Triggs et al., "Bundle adjustment - a
-// modern synthesis", 2000, sec. 6.1): U intrinsics x intrinsics, W_j intrinsics x pose j,
-// V_j pose j x pose j.
-struct Normal {
-    Eigen::MatrixXd u;
-    std::vector<MatX6> w;
-    std::vector<Mat6> v;
-    Eigen::VectorXd gi;
-    std::vector<Vec6> gp;
-    double cost = 0; // robust cost sum rho
-    double ssr = 0;  // plain sum of squared residuals
-    size_t n_points = 0;
-};
 
 // Builds the normal equations; `robust` = false gives plain least squares (for the covariance).
 bool build(Normal &ne, const State &s, const Problem &p, bool robust)
 {
     const int m = (int)p.free.size();
     const size_t nv = p.n_views;
-    ne.u.setZero(m, m);
-    ne.gi.setZero(m);
-    ne.w.assign(nv, MatX6::Zero(m, 6));
-    ne.v.assign(nv, Mat6::Zero());
-    ne.gp.assign(nv, Vec6::Zero());
-    ne.cost = ne.ssr = 0;
-    ne.n_points = 0;
+    ne.reset(m, nv);
     double dparams[2 * kMaxP], drt[12], uv[2];
     RowJ jp(2, m);
     for (size_t j = 0; j < nv; j++) {
@@ -75,15 +52,7 @@ bool build(Normal &ne, const State &s, const Problem &p, bool robust)
             ne.cost += robust ? loss_rho(p, r2) : r2;
             ne.ssr += r2;
             ne.n_points++;
-            for (int k = 0; k < m; k++) {
-                int c = p.free[(size_t)k];
-                jp(0, k) = dparams[c];
-                jp(1, k) = dparams[p.n_params + c];
-                if (c == 0 && p.equal_aspect) { // fy tied to fx
-                    jp(0, k) += dparams[1];
-                    jp(1, k) += dparams[p.n_params + 1];
-                }
-            }
+            free_jacobian(jp.data(), dparams, p);
             Eigen::Map<const Eigen::Matrix<double, 2, 6, Eigen::RowMajor>> jr(drt);
             ne.u.noalias() += wgt * jp.transpose() * jp;
             wj.noalias() += wgt * jp.transpose() * jr;
@@ -167,15 +136,7 @@ bool apply_step(State &out, const State &s, const Problem &p, const Eigen::Vecto
                 const std::vector<Vec6> &dp)
 {
     out.rt = s.rt;
-    double prm[kMaxP];
-    size_t cnt = 0;
-    rigcal_camera_get_params(prm, kMaxP, &cnt, &s.cam);
-    for (size_t k = 0; k < p.free.size(); k++)
-        prm[p.free[k]] += di((Eigen::Index)k);
-    if (p.equal_aspect)
-        prm[1] = prm[0];
-    out.cam = s.cam;
-    if (rigcal_camera_set_params(&out.cam, prm, cnt) != RIGCAL_STATUS_OK)
+    if (!add_free(out.cam, s.cam, p, di.data()))
         return false;
     for (size_t j = 0; j < p.n_views; j++)
         for (int k = 0; k < 6; k++)
@@ -184,6 +145,42 @@ bool apply_step(State &out, const State &s, const Problem &p, const Eigen::Vecto
 }
 
 } // namespace
+
+void free_jacobian(double *jp, const double *dparams, const Problem &p)
+{
+    const size_t m = p.free.size();
+    for (size_t k = 0; k < m; k++) {
+        int c = p.free[k];
+        jp[k] = dparams[c];
+        jp[m + k] = dparams[p.n_params + c];
+        if (c == 0 && p.equal_aspect) { // fy tied to fx
+            jp[k] += dparams[1];
+            jp[m + k] += dparams[p.n_params + 1];
+        }
+    }
+}
+
+bool add_free(rigcal_camera_t &out, const rigcal_camera_t &cam, const Problem &p,
+              const double *delta)
+{
+    double prm[kMaxP];
+    size_t cnt = 0;
+    rigcal_camera_get_params(prm, kMaxP, &cnt, &cam);
+    for (size_t k = 0; k < p.free.size(); k++)
+        prm[p.free[k]] += delta[k];
+    if (p.equal_aspect)
+        prm[1] = prm[0];
+    out = cam;
+    return rigcal_camera_set_params(&out, prm, cnt) == RIGCAL_STATUS_OK;
+}
+
+double outlier_threshold(std::vector<double> norms, double sigmas, double min_px)
+{
+    if (norms.empty())
+        return min_px;
+    std::nth_element(norms.begin(), norms.begin() + (long)(norms.size() / 2), norms.end());
+    return std::max(sigmas * norms[norms.size() / 2] / 1.1774, min_px);
+}
 
 double loss_rho(const Problem &p, double r2)
 {
@@ -215,17 +212,26 @@ double loss_weight(const Problem &p, double r2)
     }
 }
 
-rigcal_status_t lm_solve(State &s, LmReport &report, const Problem &p, int max_iterations)
+void Normal::reset(Eigen::Index core, size_t blocks)
+{
+    u.setZero(core, core);
+    gi.setZero(core);
+    w.assign(blocks, MatX6::Zero(core, 6));
+    v.assign(blocks, Mat6::Zero());
+    gp.assign(blocks, Vec6::Zero());
+    cost = ssr = 0;
+    n_points = 0;
+}
+
+rigcal_status_t lm_blocks(BlockProblem &bp, LmReport &report, int max_iterations)
 {
     Normal ne;
-    if (!build(ne, s, p, true))
+    if (!bp.build(ne, true))
         return RIGCAL_STATUS_DEGENERATE;
     double cost = ne.cost;
     double lambda = 1e-4;
     Eigen::VectorXd di;
     std::vector<Vec6> dp;
-    State cand;
-    cand.rt.resize(s.rt.size());
     report.converged = false;
     int it = 0;
     for (; it < max_iterations; it++) {
@@ -239,11 +245,11 @@ rigcal_status_t lm_solve(State &s, LmReport &report, const Problem &p, int max_i
         bool accepted = false;
         double rel = 0;
         while (lambda < 1e16) {
-            if (solve_step(di, dp, ne, lambda, floor) && apply_step(cand, s, p, di, dp)) {
-                double c2 = evaluate(cand, p);
+            if (solve_step(di, dp, ne, lambda, floor)) {
+                double c2 = bp.try_step(di, dp);
                 if (c2 <= cost) {
                     rel = cost > 0 ? (cost - c2) / cost : 0;
-                    s = cand;
+                    bp.accept();
                     cost = c2;
                     lambda = std::fmax(lambda / 5, 1e-12);
                     accepted = true;
@@ -256,7 +262,7 @@ rigcal_status_t lm_solve(State &s, LmReport &report, const Problem &p, int max_i
             report.converged = true;
             break;
         }
-        if (!build(ne, s, p, true))
+        if (!bp.build(ne, true))
             return RIGCAL_STATUS_DEGENERATE;
         cost = ne.cost;
         if (rel < 1e-12 || cost == 0) {
@@ -270,6 +276,46 @@ rigcal_status_t lm_solve(State &s, LmReport &report, const Problem &p, int max_i
     if (!report.converged)
         return RIGCAL_STATUS_NOCONVERGE;
     return RIGCAL_STATUS_OK;
+}
+
+namespace
+{
+
+// The single-camera fit as a block problem: core = the free intrinsics, blocks = view poses.
+class MonoProblem final : public BlockProblem
+{
+  public:
+    MonoProblem(State &s, const Problem &p) : s_(s), p_(p)
+    {
+        cand_.rt.resize(s.rt.size());
+    }
+    bool build(Normal &ne, bool robust) const override
+    {
+        return rigcal_calib::build(ne, s_, p_, robust);
+    }
+    double try_step(const Eigen::VectorXd &core, const std::vector<Vec6> &blocks) override
+    {
+        if (!apply_step(cand_, s_, p_, core, blocks))
+            return std::numeric_limits<double>::infinity();
+        return evaluate(cand_, p_);
+    }
+    void accept() override
+    {
+        s_ = cand_;
+    }
+
+  private:
+    State &s_;
+    const Problem &p_;
+    State cand_;
+};
+
+} // namespace
+
+rigcal_status_t lm_solve(State &s, LmReport &report, const Problem &p, int max_iterations)
+{
+    MonoProblem mp(s, p);
+    return lm_blocks(mp, report, max_iterations);
 }
 
 namespace
@@ -396,53 +442,70 @@ template <typename M> double relative_eigen(const M &a, int &worst)
 
 } // namespace
 
-rigcal_status_t covariance(Covariance &c, const State &s, const Problem &p)
+rigcal_status_t block_covariance(BlockCovariance &c, const Normal &ne, double dof)
 {
-    Normal ne;
-    if (!build(ne, s, p, false))
-        return RIGCAL_STATUS_DEGENERATE;
-    const Eigen::Index m = (Eigen::Index)p.free.size();
-    double dof = 2.0 * (double)ne.n_points - (double)m - 6.0 * (double)p.n_views;
-    c.undetermined = c.undetermined_view = -1;
+    const Eigen::Index m = ne.u.rows();
+    const size_t nb = ne.v.size();
+    c.undetermined_core = c.undetermined_block = -1;
     if (!(dof > 0))
         return RIGCAL_STATUS_DEGENERATE;
     c.sigma2 = ne.ssr / dof;
     const double tol = 1e-12;
-    std::vector<Mat6> vinv(p.n_views);
+    std::vector<Mat6> vinv(nb);
     Eigen::MatrixXd sch = ne.u;
-    for (size_t j = 0; j < p.n_views; j++) {
+    for (size_t j = 0; j < nb; j++) {
         int worst;
         if (relative_eigen(ne.v[j], worst) < tol) {
-            c.undetermined_view = (int)j;
+            c.undetermined_block = (int)j;
             return RIGCAL_STATUS_DEGENERATE;
         }
         vinv[j] = ne.v[j].inverse();
         if (m > 0)
             sch.noalias() -= ne.w[j] * vinv[j] * ne.w[j].transpose();
     }
-    // The inverse of the Schur complement is the intrinsic block of (J^T J)^-1.
+    // The inverse of the Schur complement is the core block of (J^T J)^-1.
     Eigen::MatrixXd sinv;
     if (m > 0) {
         sch = 0.5 * (sch + sch.transpose());
         int worst;
         if (relative_eigen(sch, worst) < tol) {
-            c.undetermined = p.free[(size_t)worst];
+            c.undetermined_core = worst;
             return RIGCAL_STATUS_DEGENERATE;
         }
         sinv = sch.inverse();
-        c.intrinsics = c.sigma2 * sinv;
+        c.core = c.sigma2 * sinv;
     } else {
-        c.intrinsics.resize(0, 0);
+        c.core.resize(0, 0);
     }
-    c.pose.resize(p.n_views);
-    for (size_t j = 0; j < p.n_views; j++) {
+    c.block.resize(nb);
+    for (size_t j = 0; j < nb; j++) {
         Mat6 cov = vinv[j];
         if (m > 0) {
             MatX6 wv = ne.w[j] * vinv[j];
             cov.noalias() += wv.transpose() * sinv * wv;
         }
-        c.pose[j] = c.sigma2 * cov;
+        c.block[j] = c.sigma2 * cov;
     }
+    return RIGCAL_STATUS_OK;
+}
+
+rigcal_status_t covariance(Covariance &c, const State &s, const Problem &p)
+{
+    Normal ne;
+    c.undetermined = c.undetermined_view = -1;
+    if (!build(ne, s, p, false))
+        return RIGCAL_STATUS_DEGENERATE;
+    const double dof = 2.0 * (double)ne.n_points - (double)p.free.size() - 6.0 * (double)p.n_views;
+    BlockCovariance bc;
+    rigcal_status_t st = block_covariance(bc, ne, dof);
+    c.sigma2 = bc.sigma2;
+    c.undetermined_view = bc.undetermined_block;
+    if (bc.undetermined_core >= 0)
+        c.undetermined = p.free[(size_t)bc.undetermined_core];
+    if (st != RIGCAL_STATUS_OK)
+        return st;
+    c.intrinsics = bc.core;
+    c.pose = bc.block;
     return RIGCAL_STATUS_OK;
 }
 

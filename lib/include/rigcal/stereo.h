@@ -45,6 +45,12 @@ typedef struct {
     double min_baseline_mm;
     int32_t max_iterations; /* joint LM iterations per pass; default 100 */
     rigcal_log_t log;       /* default: none */
+    /* The joint fit's global stage: an NLopt search (algorithm as in calib.h; NONE skips it)
+     * over rt_right_left with the cameras and target poses held, in a box about the better of
+     * the two initial estimates, before the local fit; `global_max_evaluations` bounds it.
+     * Defaults NONE and 400 (see stereo.cpp for the measurement). */
+    rigcal_calib_global_t global;
+    int32_t global_max_evaluations;
 } rigcal_stereo_params_t;
 
 /* Fills `params` with the defaults above. */
