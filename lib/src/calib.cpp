@@ -22,13 +22,6 @@ namespace
 const char *const kParamNames[RIGCAL_CAMERA_MAX_PARAMS] = {
     "fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"};
 
-double now_ms()
-{
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return (double)ts.tv_sec * 1e3 + (double)ts.tv_nsec * 1e-6;
-}
-
 // Writes the failure message (and logs it) and returns `st`.
 rigcal_status_t fail(rigcal_calib_result_t *res, const rigcal_log_t *log, rigcal_status_t st,
                      const char *fmt, ...) __attribute__((format(printf, 4, 5)));
@@ -38,9 +31,8 @@ rigcal_status_t fail(rigcal_calib_result_t *res, const rigcal_log_t *log, rigcal
 {
     va_list ap;
     va_start(ap, fmt);
-    vsnprintf(res->message, sizeof res->message, fmt, ap);
+    st = vfail(res->message, sizeof res->message, log, "calibrate", st, fmt, ap);
     va_end(ap);
-    rigcal_log(log, RIGCAL_LOG_ERROR, "calibrate: %s", res->message);
     return st;
 }
 
@@ -89,7 +81,7 @@ rigcal_status_t calibrate(rigcal_calib_result_t *res, rigcal_calib_view_result_t
                           const rigcal_calib_view_t *views, size_t n_views)
 {
     const rigcal_log_t *log = &prm.log;
-    const double t0 = now_ms();
+    const double t0 = monotonic_ms();
     rigcal_calib_stats_t stats = {};
     // ---- input checks ------------------------------------------------------------------------
     const int np = rigcal_model_param_count(prm.model);
@@ -180,7 +172,7 @@ rigcal_status_t calibrate(rigcal_calib_result_t *res, rigcal_calib_view_result_t
         base.fy = base.fx;
 
     // ---- homographies ----------------------------------------------------------------------
-    double ts = now_ms();
+    double ts = monotonic_ms();
     std::vector<Mat3> hs(n_views);
     for (size_t j = 0; j < n_views; j++) {
         const rigcal_calib_view_t &v = views[j];
@@ -196,7 +188,7 @@ rigcal_status_t calibrate(rigcal_calib_result_t *res, rigcal_calib_view_result_t
                         "view %zu: no homography (points collinear on the target or in the image)",
                         j);
     }
-    stats.homography_ms = now_ms() - ts;
+    stats.homography_ms = monotonic_ms() - ts;
 
     const bool focal_free = !(fixed & RIGCAL_CALIB_FIX_FX) || !(fixed & RIGCAL_CALIB_FIX_FY);
     if (focal_free && n_views >= 2) {
@@ -218,7 +210,7 @@ rigcal_status_t calibrate(rigcal_calib_result_t *res, rigcal_calib_view_result_t
     }
 
     // ---- closed-form seed ----------------------------------------------------------------
-    ts = now_ms();
+    ts = monotonic_ms();
     rigcal_camera_t seed = base;
     const bool zero_skew = (fixed & RIGCAL_CALIB_FIX_SKEW) != 0;
     if (prm.closed_form_seed && n_views >= (zero_skew ? 2u : 3u) &&
@@ -251,7 +243,7 @@ rigcal_status_t calibrate(rigcal_calib_result_t *res, rigcal_calib_view_result_t
                        "calibrate: closed-form seed degenerate; the global stage starts blind");
         }
     }
-    stats.seed_ms = now_ms() - ts;
+    stats.seed_ms = monotonic_ms() - ts;
 
     // ---- global stage ----------------------------------------------------------------------
     Problem prob;
@@ -266,7 +258,7 @@ rigcal_status_t calibrate(rigcal_calib_result_t *res, rigcal_calib_view_result_t
     prob.loss = prm.loss;
     prob.loss_scale = prm.loss_scale_px;
 
-    ts = now_ms();
+    ts = monotonic_ms();
     rigcal_camera_t start = seed;
     if (prm.global != RIGCAL_CALIB_GLOBAL_NONE) {
         GlobalInput gi;
@@ -295,10 +287,10 @@ rigcal_status_t calibrate(rigcal_calib_result_t *res, rigcal_calib_view_result_t
                    gr.n_vars, gr.evaluations, gr.cost, start.fx, start.fy, start.cx, start.cy,
                    start.dist[0]);
     }
-    stats.global_ms = now_ms() - ts;
+    stats.global_ms = monotonic_ms() - ts;
 
     // ---- local stage -------------------------------------------------------------------------
-    ts = now_ms();
+    ts = monotonic_ms();
     State s;
     s.cam = start;
     s.rt.resize(n_views);
@@ -371,13 +363,13 @@ rigcal_status_t calibrate(rigcal_calib_result_t *res, rigcal_calib_view_result_t
                             j, views[j].n_points - act, views[j].n_points);
         }
     }
-    stats.local_ms = now_ms() - ts;
+    stats.local_ms = monotonic_ms() - ts;
     if (lst == RIGCAL_STATUS_NOCONVERGE)
         return fail(res, log, lst, "local stage did not converge in %d iterations",
                     prm.max_iterations);
 
     // ---- covariance ----------------------------------------------------------------------
-    ts = now_ms();
+    ts = monotonic_ms();
     Covariance cov;
     rigcal_status_t cst = covariance(cov, s, prob);
     if (cst != RIGCAL_STATUS_OK) {
@@ -422,7 +414,7 @@ rigcal_status_t calibrate(rigcal_calib_result_t *res, rigcal_calib_view_result_t
                         kParamNames[k], sigma[k]);
         }
     }
-    stats.covariance_ms = now_ms() - ts;
+    stats.covariance_ms = monotonic_ms() - ts;
 
     // ---- results -------------------------------------------------------------------------
     double ssr = 0;
@@ -478,7 +470,7 @@ rigcal_status_t calibrate(rigcal_calib_result_t *res, rigcal_calib_view_result_t
     r.n_points = n_points;
     r.n_outliers = n_out;
     r.undetermined_param = -1;
-    stats.total_ms = now_ms() - t0;
+    stats.total_ms = monotonic_ms() - t0;
     r.stats = stats;
     *res = r;
     rigcal_log(log, RIGCAL_LOG_INFO,
@@ -489,6 +481,26 @@ rigcal_status_t calibrate(rigcal_calib_result_t *res, rigcal_calib_view_result_t
 }
 
 } // namespace
+
+namespace rigcal_calib
+{
+
+double monotonic_ms()
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec * 1e3 + (double)ts.tv_nsec * 1e-6;
+}
+
+rigcal_status_t vfail(char *message, size_t capacity, const rigcal_log_t *log, const char *who,
+                      rigcal_status_t st, const char *fmt, va_list ap)
+{
+    vsnprintf(message, capacity, fmt, ap);
+    rigcal_log(log, RIGCAL_LOG_ERROR, "%s: %s", who, message);
+    return st;
+}
+
+} // namespace rigcal_calib
 
 extern "C" const char *rigcal_calib_param_name(int index)
 {

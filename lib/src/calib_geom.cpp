@@ -13,36 +13,22 @@ namespace rigcal_calib
 namespace
 {
 
-// Hartley's normalisation (H&Z 2003, sec. 4.4.4): centroid to the origin, mean distance sqrt 2.
-Mat3 normaliser(const double *p, size_t n, size_t stride)
+void centroid(double &mx, double &my, const double *p, size_t n, size_t stride)
 {
-    double mx = 0, my = 0;
+    mx = my = 0;
     for (size_t i = 0; i < n; i++) {
         mx += p[i * stride];
         my += p[i * stride + 1];
     }
     mx /= (double)n;
     my /= (double)n;
-    double d = 0;
-    for (size_t i = 0; i < n; i++)
-        d += std::hypot(p[i * stride] - mx, p[i * stride + 1] - my);
-    d /= (double)n;
-    double s = d > 0 ? std::sqrt(2.0) / d : 1.0;
-    Mat3 t;
-    t << s, 0, -s * mx, 0, s, -s * my, 0, 0, 1;
-    return t;
 }
 
 // Ratio of the smaller to the larger eigenvalue of the points' scatter: 0 for collinear points.
 double spread_ratio(const double *p, size_t n, size_t stride)
 {
-    double mx = 0, my = 0;
-    for (size_t i = 0; i < n; i++) {
-        mx += p[i * stride];
-        my += p[i * stride + 1];
-    }
-    mx /= (double)n;
-    my /= (double)n;
+    double mx, my;
+    centroid(mx, my, p, n, stride);
     double sxx = 0, sxy = 0, syy = 0;
     for (size_t i = 0; i < n; i++) {
         double dx = p[i * stride] - mx, dy = p[i * stride + 1] - my;
@@ -66,6 +52,20 @@ inline void apply_h(double out[2], const Mat3 &h, double x, double y)
 }
 
 } // namespace
+
+Mat3 normaliser(const double *p, size_t n, size_t stride)
+{
+    double mx, my;
+    centroid(mx, my, p, n, stride);
+    double d = 0;
+    for (size_t i = 0; i < n; i++)
+        d += std::hypot(p[i * stride] - mx, p[i * stride + 1] - my);
+    d /= (double)n;
+    double s = d > 0 ? std::sqrt(2.0) / d : 1.0;
+    Mat3 t;
+    t << s, 0, -s * mx, 0, s, -s * my, 0, 0, 1;
+    return t;
+}
 
 Mat3 camera_matrix(const rigcal_camera_t &cam)
 {

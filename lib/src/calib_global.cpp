@@ -125,28 +125,6 @@ double objective(unsigned n, const double *x, double *grad, void *data)
     return std::isfinite(v) ? v : penalty;
 }
 
-nlopt_algorithm algorithm_of(rigcal_calib_global_t a)
-{
-    switch (a) {
-    case RIGCAL_CALIB_GLOBAL_DIRECT_L:
-        return NLOPT_GN_DIRECT_L;
-    case RIGCAL_CALIB_GLOBAL_ISRES:
-        return NLOPT_GN_ISRES;
-    case RIGCAL_CALIB_GLOBAL_MLSL_LDS:
-        return NLOPT_G_MLSL_LDS;
-    default:
-        return NLOPT_GN_CRS2_LM;
-    }
-}
-
-struct OptGuard {
-    nlopt_opt o = nullptr;
-    ~OptGuard()
-    {
-        nlopt_destroy(o);
-    }
-};
-
 } // namespace
 
 rigcal_status_t global_search(rigcal_camera_t &out, GlobalReport &report, const GlobalInput &in)
@@ -191,8 +169,8 @@ rigcal_status_t global_search(rigcal_camera_t &out, GlobalReport &report, const 
         return RIGCAL_STATUS_OK;
     }
     const unsigned n = (unsigned)x.size();
-    OptGuard opt, local;
-    opt.o = nlopt_create(algorithm_of(in.algorithm), n);
+    NloptGuard opt, local;
+    opt.o = nlopt_create(nlopt_global_algorithm(in.algorithm), n);
     if (!opt.o)
         return RIGCAL_STATUS_NOMEM;
     // NLopt's random generator is its own global state; seeding it per call makes runs repeat.
@@ -218,6 +196,20 @@ rigcal_status_t global_search(rigcal_camera_t &out, GlobalReport &report, const 
         return r == NLOPT_OUT_OF_MEMORY ? RIGCAL_STATUS_NOMEM : RIGCAL_STATUS_NOCONVERGE;
     camera_from_x(out, c, x.data());
     return RIGCAL_STATUS_OK;
+}
+
+nlopt_algorithm nlopt_global_algorithm(rigcal_calib_global_t a)
+{
+    switch (a) {
+    case RIGCAL_CALIB_GLOBAL_DIRECT_L:
+        return NLOPT_GN_DIRECT_L;
+    case RIGCAL_CALIB_GLOBAL_ISRES:
+        return NLOPT_GN_ISRES;
+    case RIGCAL_CALIB_GLOBAL_MLSL_LDS:
+        return NLOPT_G_MLSL_LDS;
+    default:
+        return NLOPT_GN_CRS2_LM;
+    }
 }
 
 } // namespace rigcal_calib

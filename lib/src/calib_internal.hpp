@@ -7,8 +7,10 @@
 #include "rigcal/calib.h"
 
 #include <Eigen/Dense>
+#include <nlopt.h>
 
 #include <array>
+#include <cstdarg>
 #include <cstdint>
 #include <vector>
 
@@ -17,6 +19,31 @@ namespace rigcal_calib
 
 using Mat3 = Eigen::Matrix3d;
 using Pose = std::array<double, 6>;
+
+// CLOCK_MONOTONIC, ms (the stats' wall times).
+double monotonic_ms();
+
+// Formats a failure into `message` (`capacity` bytes), logs it at ERROR as "`who`: message" and
+// returns `st`.
+rigcal_status_t vfail(char *message, size_t capacity, const rigcal_log_t *log, const char *who,
+                      rigcal_status_t st, const char *fmt, va_list ap);
+
+// Hartley's normalisation of n points (x, y at p[i * stride]): centroid to the origin, mean
+// distance sqrt 2 (H&Z 2003, sec. 4.4.4).
+Mat3 normaliser(const double *p, size_t n, size_t stride);
+
+// The NLopt algorithm of a global-stage choice, and an owner that destroys an nlopt_opt.
+nlopt_algorithm nlopt_global_algorithm(rigcal_calib_global_t a);
+struct NloptGuard {
+    nlopt_opt o = nullptr;
+    NloptGuard() = default;
+    NloptGuard(const NloptGuard &) = delete;
+    NloptGuard &operator=(const NloptGuard &) = delete;
+    ~NloptGuard()
+    {
+        nlopt_destroy(o);
+    }
+};
 
 // Normalised DLT + LM refinement; see rigcal_calib_homography. `h` is row-major with h(2,2) = 1.
 rigcal_status_t fit_homography(Mat3 &h, double *rms, const double *xy, const double *uv, size_t n,
@@ -117,6 +144,19 @@ class BlockProblem
     // The last candidate becomes the current state.
     virtual void accept() = 0;
 };
+
+// Adds one residual's terms: `jc` its 2 x core Jacobian, `jb` its 2 x 6 Jacobian of block
+// `block`, `r` the residual, `wgt` its IRLS weight.
+template <typename JC, typename JB>
+void accumulate(Normal &ne, size_t block, const JC &jc, const JB &jb, const Eigen::Vector2d &r,
+                double wgt)
+{
+    ne.u.noalias() += wgt * jc.transpose() * jc;
+    ne.w[block].noalias() += wgt * jc.transpose() * jb;
+    ne.v[block].noalias() += wgt * jb.transpose() * jb;
+    ne.gi.noalias() += wgt * jc.transpose() * r;
+    ne.gp[block].noalias() += wgt * jb.transpose() * r;
+}
 
 // Levenberg-Marquardt (Marquardt's diagonal damping) with the blocks eliminated by the Schur
 // complement. OK, NOCONVERGE (iteration limit with the cost still falling), DEGENERATE (no

@@ -35,9 +35,6 @@ bool build(Normal &ne, const State &s, const Problem &p, bool robust)
     RowJ jp(2, m);
     for (size_t j = 0; j < nv; j++) {
         const rigcal_calib_view_t &view = p.views[j];
-        Mat6 &vj = ne.v[j];
-        MatX6 &wj = ne.w[j];
-        Vec6 &gj = ne.gp[j];
         for (size_t i = 0; i < view.n_points; i++) {
             if (!p.active[j][i])
                 continue;
@@ -54,11 +51,7 @@ bool build(Normal &ne, const State &s, const Problem &p, bool robust)
             ne.n_points++;
             free_jacobian(jp.data(), dparams, p);
             Eigen::Map<const Eigen::Matrix<double, 2, 6, Eigen::RowMajor>> jr(drt);
-            ne.u.noalias() += wgt * jp.transpose() * jp;
-            wj.noalias() += wgt * jp.transpose() * jr;
-            vj.noalias() += wgt * jr.transpose() * jr;
-            ne.gi.noalias() += wgt * jp.transpose() * r;
-            gj.noalias() += wgt * jr.transpose() * r;
+            accumulate(ne, j, jp, jr, r, wgt);
         }
     }
     return std::isfinite(ne.cost);

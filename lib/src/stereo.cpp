@@ -10,7 +10,6 @@
 #include <cstdarg>
 #include <cstdio>
 #include <cstring>
-#include <ctime>
 #include <new>
 
 using namespace rigcal_stereo;
@@ -22,13 +21,6 @@ namespace
 
 const char *const kSide[2] = {"left", "right"};
 
-double now_ms()
-{
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return (double)ts.tv_sec * 1e3 + (double)ts.tv_nsec * 1e-6;
-}
-
 rigcal_status_t fail(rigcal_stereo_result_t *res, const rigcal_log_t *log, rigcal_status_t st,
                      const char *fmt, ...) __attribute__((format(printf, 4, 5)));
 
@@ -37,9 +29,8 @@ rigcal_status_t fail(rigcal_stereo_result_t *res, const rigcal_log_t *log, rigca
 {
     va_list ap;
     va_start(ap, fmt);
-    vsnprintf(res->message, sizeof res->message, fmt, ap);
+    st = rigcal_calib::vfail(res->message, sizeof res->message, log, "stereo", st, fmt, ap);
     va_end(ap);
-    rigcal_log(log, RIGCAL_LOG_ERROR, "stereo: %s", res->message);
     return st;
 }
 
@@ -125,7 +116,7 @@ rigcal_status_t calibrate(rigcal_stereo_result_t *res, rigcal_stereo_pair_result
                           size_t n_pairs)
 {
     const rigcal_log_t *log = &prm.log;
-    const double t0 = now_ms();
+    const double t0 = rigcal_calib::monotonic_ms();
     // ---- input checks ------------------------------------------------------------------------
     if (!(prm.pair_rejection_deg > 0) || !(prm.min_baseline_mm >= 0) ||
         !std::isfinite(prm.min_baseline_mm) || prm.max_iterations < 1 ||
@@ -326,7 +317,7 @@ rigcal_status_t calibrate(rigcal_stereo_result_t *res, rigcal_stereo_pair_result
 
     // ---- the joint fit: start, global stage, local stage with outlier passes
     // ---------------------
-    const double tj = now_ms();
+    const double tj = rigcal_calib::monotonic_ms();
     JointData d;
     JointState s;
     for (int side = 0; side < 2; side++) {
@@ -416,7 +407,7 @@ rigcal_status_t calibrate(rigcal_stereo_result_t *res, rigcal_stereo_pair_result
     if (lst == RIGCAL_STATUS_NOCONVERGE)
         return fail(res, log, lst, "joint fit did not converge in %d iterations",
                     prm.max_iterations);
-    r.joint_ms = now_ms() - tj;
+    r.joint_ms = rigcal_calib::monotonic_ms() - tj;
 
     // ---- covariance ---------------------------------------------------------------------------
     BlockCovariance cov;
@@ -529,7 +520,7 @@ rigcal_status_t calibrate(rigcal_stereo_result_t *res, rigcal_stereo_pair_result
                       tx);
         rigcal_log(log, RIGCAL_LOG_WARN, "stereo: %s", r.message);
     }
-    r.total_ms = now_ms() - t0;
+    r.total_ms = rigcal_calib::monotonic_ms() - t0;
     if (pairs_out)
         std::copy(pres.begin(), pres.end(), pairs_out);
     *res = r;

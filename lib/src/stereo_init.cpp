@@ -67,26 +67,6 @@ bool finite(const double *v, size_t n)
     return true;
 }
 
-// Hartley's normalisation (H&Z 2003, sec. 4.4.4): centroid to the origin, mean distance sqrt 2.
-Mat3 normaliser(const double *p, size_t n)
-{
-    double mx = 0, my = 0;
-    for (size_t i = 0; i < n; i++) {
-        mx += p[2 * i];
-        my += p[2 * i + 1];
-    }
-    mx /= (double)n;
-    my /= (double)n;
-    double d = 0;
-    for (size_t i = 0; i < n; i++)
-        d += std::hypot(p[2 * i] - mx, p[2 * i + 1] - my);
-    d /= (double)n;
-    double s = d > 0 ? std::sqrt(2.0) / d : 1.0;
-    Mat3 t;
-    t << s, 0, -s * mx, 0, s, -s * my, 0, 0, 1;
-    return t;
-}
-
 // Linear triangulation of normalised x_l, x_r with X_r = R X_l + t: depths (z_l, z_r) of
 // z_r x_r = R z_l x_l + t in least squares. Returns X_l; `zr` receives the right depth.
 Vec3 triangulate(const Mat3 &r, const Vec3 &t, const Vec3 &xl, const Vec3 &xr, double &zr)
@@ -228,7 +208,7 @@ rigcal_status_t essential_8point(double e_out[9], const double *xl, const double
     // Hartley, "In defense of the eight-point algorithm", PAMI 1997: normalise each image, solve
     // x_r^T E x_l = 0 by SVD, undo the normalisation; then the closest essential matrix
     // (H&Z 2003, sec. 9.6.1): singular values (s, s, 0).
-    Mat3 tl = normaliser(xl, n), tr = normaliser(xr, n);
+    Mat3 tl = rigcal_calib::normaliser(xl, n, 2), tr = rigcal_calib::normaliser(xr, n, 2);
     Eigen::MatrixXd a((Eigen::Index)n, 9);
     for (size_t i = 0; i < n; i++) {
         Vec3 l = tl * Vec3(xl[2 * i], xl[2 * i + 1], 1), r = tr * Vec3(xr[2 * i], xr[2 * i + 1], 1);

@@ -75,11 +75,7 @@ bool build_joint(Normal &ne, const JointState &s, const JointData &d, bool robus
                 ne.cost += robust ? loss_rho(sp, r2) : r2;
                 ne.ssr += r2;
                 ne.n_points++;
-                ne.u.noalias() += wgt * jc.transpose() * jc;
-                ne.w[j].noalias() += wgt * jc.transpose() * jb;
-                ne.v[j].noalias() += wgt * jb.transpose() * jb;
-                ne.gi.noalias() += wgt * jc.transpose() * r;
-                ne.gp[j].noalias() += wgt * jb.transpose() * r;
+                accumulate(ne, j, jc, jb, r, wgt);
             }
         }
     }
@@ -158,28 +154,6 @@ double global_objective(unsigned n, const double *x, double *grad, void *data)
     return std::isfinite(v) ? v : std::numeric_limits<double>::max();
 }
 
-nlopt_algorithm algorithm_of(rigcal_calib_global_t a)
-{
-    switch (a) {
-    case RIGCAL_CALIB_GLOBAL_DIRECT_L:
-        return NLOPT_GN_DIRECT_L;
-    case RIGCAL_CALIB_GLOBAL_ISRES:
-        return NLOPT_GN_ISRES;
-    case RIGCAL_CALIB_GLOBAL_MLSL_LDS:
-        return NLOPT_G_MLSL_LDS;
-    default:
-        return NLOPT_GN_CRS2_LM;
-    }
-}
-
-struct OptGuard {
-    nlopt_opt o = nullptr;
-    ~OptGuard()
-    {
-        nlopt_destroy(o);
-    }
-};
-
 } // namespace
 
 bool joint_residual(double r[2], const JointState &s, size_t pair, int side,
@@ -237,8 +211,8 @@ rigcal_status_t joint_global(Pose &rt, int &evaluations, const JointState &s, co
         lo[k] = x[k] - b;
         hi[k] = x[k] + b;
     }
-    OptGuard opt, local;
-    opt.o = nlopt_create(algorithm_of(algorithm), 6);
+    NloptGuard opt, local;
+    opt.o = nlopt_create(nlopt_global_algorithm(algorithm), 6);
     if (!opt.o)
         return RIGCAL_STATUS_NOMEM;
     nlopt_srand((unsigned long)seed);

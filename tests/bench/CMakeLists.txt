@@ -15,3 +15,11 @@ target_include_directories(bench_calib PRIVATE ${PROJECT_SOURCE_DIR}/tests/unit)
 target_link_libraries(bench_calib PRIVATE rigcal m)
 add_test(NAME bench_calib_smoke COMMAND bench_calib --quick)
 set_tests_properties(bench_calib_smoke PROPERTIES LABELS "bench" TIMEOUT 600)
+
+# Stereo: rendered rigs, the real detector, rotation/translation error vs truth, solve time.
+add_executable(bench_stereo bench_stereo.c)
+rigcal_target_defaults(bench_stereo)
+target_include_directories(bench_stereo PRIVATE ${PROJECT_SOURCE_DIR}/tests/unit)
+target_link_libraries(bench_stereo PRIVATE rigcal rigcal_render m)
+add_test(NAME bench_stereo_smoke COMMAND bench_stereo --quick)
+set_tests_properties(bench_stereo_smoke PROPERTIES LABELS "bench" TIMEOUT 600)

@@ -325,6 +325,47 @@ static void test_stereo_noisy_within_sigmas(void **state)
     free(g);
 }
 
+/* The global stage over the relative pose leads to the same optimum as the local fit alone. */
+static void test_stereo_global_stage_same_optimum(void **state)
+{
+    (void)state;
+    rig_t *g = rig_new(4242, 10, 0.1, -120);
+    rigcal_stereo_params_t prm;
+    rigcal_stereo_params_init(&prm);
+    rigcal_stereo_result_t a, b;
+    expect_ok(run(&a, NULL, &prm, g), &a);
+    prm.global = RIGCAL_CALIB_GLOBAL_CRS2;
+    expect_ok(run(&b, NULL, &prm, g), &b);
+    assert_true(angle_deg(a.rt_right_left, b.rt_right_left) < 1e-3 * a.sigma_rotation_deg);
+    assert_true(dist3(&a.rt_right_left[3], &b.rt_right_left[3]) < 1e-3 * a.sigma_translation_mm);
+    assert_true(fabs(a.rms_px - b.rms_px) < 1e-9);
+    free(g);
+}
+
+/* Gross errors in a few detections (5-8 px) are flagged and dropped; the rest is as good as the
+ * clean fit's sigmas say. */
+static void test_stereo_outliers_dropped(void **state)
+{
+    (void)state;
+    rig_t *g = rig_new(777, 12, 0.1, -120);
+    synth_rng_t rng = {9};
+    for (size_t k = 0; k < 6; k++) {
+        rigcal_calib_point_t *q = &g->side[k % 2].points[2 * k][3 + k];
+        q->uv[0] += synth_uniform(&rng, 5, 8);
+        q->uv[1] -= synth_uniform(&rng, 5, 8);
+    }
+    rigcal_stereo_result_t r;
+    expect_ok(run(&r, NULL, NULL, g), &r);
+    assert_true(r.n_outliers >= 6);
+    for (int k = 0; k < 3; k++)
+        assert_true(fabs(r.rt_right_left[3 + k] - g->rt_right_left[3 + k]) <
+                    5 * r.sigma_rt_right_left[3 + k]);
+    assert_true(angle_deg(r.rt_right_left, g->rt_right_left) < 5 * sqrt(3) * r.sigma_rotation_deg);
+    /* Inliers only in the RMS: the noise put in, not the gross errors. */
+    assert_true(r.rms_px < 0.16);
+    free(g);
+}
+
 static void test_stereo_known_intrinsics_one_pair(void **state)
 {
     (void)state;
@@ -479,6 +520,8 @@ int main(void)
         cmocka_unit_test(test_stereo_relative_from_essential_exact),
         cmocka_unit_test(test_stereo_noise_free_exact),
         cmocka_unit_test(test_stereo_noisy_within_sigmas),
+        cmocka_unit_test(test_stereo_global_stage_same_optimum),
+        cmocka_unit_test(test_stereo_outliers_dropped),
         cmocka_unit_test(test_stereo_known_intrinsics_one_pair),
         cmocka_unit_test(test_stereo_inconsistent_pair_rejected),
         cmocka_unit_test(test_stereo_swapped_reported),
