@@ -360,6 +360,30 @@ static void print_summary(const rigcal_calib_result_t *r, const rigcal_calib_vie
            (int)s->global_evaluations, s->local_ms, (int)s->local_iterations, s->covariance_ms);
 }
 
+/* "rigcal calibrate: target T, model M, N views (from FILE): a.png b.png ... (+K more)", cut at
+ * a view name so it fits `size`. */
+static void describe_source(char *dst, size_t size, const char *target,
+                            const rigcal_calib_params_t *prm, const char *detections,
+                            const views_t *vs)
+{
+    int k = snprintf(dst, size, "rigcal calibrate: target %s, model %s, %zu views%s%s%s:", target,
+                     rigcal_model_name(prm->model), vs->n, detections ? " (from " : "",
+                     detections ? detections : "", detections ? ")" : "");
+    size_t len = k < 0 ? 0 : (size_t)k < size ? (size_t)k : size - 1;
+    for (size_t j = 0; j < vs->n; j++) {
+        char more[32];
+        int m = snprintf(more, sizeof more, " (+%zu more)", vs->n - j);
+        size_t need = strlen(vs->v[j].name) + 1;
+        /* Room for this name and, unless it is the last, a "(+K more)" after it. */
+        if (len + need + (j + 1 < vs->n ? (size_t)m : 0) >= size) {
+            if (len + (size_t)m < size)
+                snprintf(dst + len, size - len, "%s", more);
+            return;
+        }
+        len += (size_t)snprintf(dst + len, size - len, " %s", vs->v[j].name);
+    }
+}
+
 static int parse_global(rigcal_calib_global_t *g, const char *s)
 {
     static const struct {
@@ -603,9 +627,19 @@ static int run(int argc, char **argv)
     info.avg_reprojection_error = res.rms_px;
     memcpy(info.sigma, res.sigma, sizeof info.sigma);
     info.n_views = (int32_t)vs.n;
-    snprintf(info.source, sizeof info.source, "rigcal calibrate: target %s, %zu views from %s%s",
-             rigcal_target_name(target), vs.n, detections ? detections : vs.v[0].name,
-             detections || vs.n == 1 ? "" : " ...");
+    for (size_t j = 0; j < vs.n && j < RIGCAL_CAMERA_INFO_MAX_VIEWS; j++) {
+        info.view_rms_px[j] = vr[j].rms_px;
+        info.view_points[j] = (int32_t)vr[j].n_points;
+        info.n_view_rms++;
+    }
+    info.n_outliers = (int32_t)res.n_outliers;
+    for (size_t k = 0; k < res.n_outliers && k < out_cap && k < RIGCAL_CAMERA_INFO_MAX_OUTLIERS;
+         k++) {
+        info.outliers[k] = (rigcal_camera_outlier_t){out[k].id, out[k].view, out[k].residual_px};
+        info.n_outliers_listed++;
+    }
+    describe_source(info.source, sizeof info.source, rigcal_target_name(target), &prm, detections,
+                    &vs);
     rigcal_file_error_t ferr;
     if (rigcal_camera_file_save(&ferr, output, &res.camera, &info) != RIGCAL_STATUS_OK) {
         rc = cli_error(CLI_EXIT_FAILURE, CMD, "%s: %s", output, ferr.message);

@@ -3,6 +3,7 @@
 #include "rigcal/rigfile.h"
 
 #include <math.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <string.h>
 #include <stdlib.h>
@@ -20,6 +21,9 @@ void rigcal_camera_info_init(rigcal_camera_info_t *info)
     info->avg_reprojection_error = NAN;
     for (int i = 0; i < RIGCAL_CAMERA_MAX_PARAMS; i++)
         info->sigma[i] = NAN;
+    for (int i = 0; i < RIGCAL_CAMERA_INFO_MAX_VIEWS; i++)
+        info->view_rms_px[i] = NAN;
+    info->n_outliers = -1;
 }
 
 static rigcal_status_t refuse(rigcal_file_error_t *error, rigcal_status_t st, const char *fmt,
@@ -34,6 +38,116 @@ static void copy_string(char *dst, size_t size, const fs_node_t *node)
 {
     if (node && node->kind == FS_SCALAR)
         snprintf(dst, size, "%s", node->value);
+}
+
+/* A 1 x n (or n x 1) matrix `key` of at most `capacity` values into `values`; `*n` its count.
+ * NOTFOUND when absent. */
+static rigcal_status_t get_vector(double *values, size_t capacity, int *n, char *msg,
+                                  size_t msg_size, const fs_node_t *root, const char *key)
+{
+    int rows = 0, cols = 0;
+    rigcal_status_t st = fs_get_matrix(values, capacity, &rows, &cols, msg, msg_size, root, key);
+    if (st == RIGCAL_STATUS_RANGE) {
+        snprintf(msg, msg_size, "%s holds more than %zu values", key, capacity);
+        return RIGCAL_STATUS_FORMAT;
+    }
+    if (st != RIGCAL_STATUS_OK)
+        return st;
+    if (rows != 1 && cols != 1) {
+        snprintf(msg, msg_size, "%s must be a row or a column", key);
+        return RIGCAL_STATUS_FORMAT;
+    }
+    *n = rows * cols;
+    return RIGCAL_STATUS_OK;
+}
+
+/* rigcal_view_rms, rigcal_view_points, rigcal_outlier_count and rigcal_outliers into `in`
+ * (whose n_views is already read). */
+static rigcal_status_t parse_views_and_outliers(rigcal_camera_info_t *in, char *msg,
+                                                size_t msg_size, const fs_node_t *root)
+{
+    double v[RIGCAL_CAMERA_INFO_MAX_VIEWS];
+    int n = 0;
+    rigcal_status_t st =
+        get_vector(v, RIGCAL_CAMERA_INFO_MAX_VIEWS, &n, msg, msg_size, root, "rigcal_view_rms");
+    if (st == RIGCAL_STATUS_OK) {
+        if (n > in->n_views) {
+            snprintf(msg, msg_size, "rigcal_view_rms has %d values for %d views", n,
+                     (int)in->n_views);
+            return RIGCAL_STATUS_FORMAT;
+        }
+        for (int i = 0; i < n; i++) {
+            if (!(v[i] >= 0)) {
+                snprintf(msg, msg_size, "rigcal_view_rms[%d] is not a non-negative number", i);
+                return RIGCAL_STATUS_FORMAT;
+            }
+            in->view_rms_px[i] = v[i];
+        }
+        in->n_view_rms = n;
+        int m = 0;
+        st = get_vector(v, RIGCAL_CAMERA_INFO_MAX_VIEWS, &m, msg, msg_size, root,
+                        "rigcal_view_points");
+        if (st == RIGCAL_STATUS_OK && m != n) {
+            snprintf(msg, msg_size, "rigcal_view_points has %d values, rigcal_view_rms %d", m, n);
+            return RIGCAL_STATUS_FORMAT;
+        }
+        if (st == RIGCAL_STATUS_NOTFOUND) {
+            snprintf(msg, msg_size, "rigcal_view_rms without rigcal_view_points");
+            return RIGCAL_STATUS_FORMAT;
+        }
+        if (st != RIGCAL_STATUS_OK)
+            return st;
+        for (int i = 0; i < n; i++) {
+            if (!(v[i] >= 0 && v[i] <= INT32_MAX && v[i] == floor(v[i]))) {
+                snprintf(msg, msg_size, "rigcal_view_points[%d] is not a count", i);
+                return RIGCAL_STATUS_FORMAT;
+            }
+            in->view_points[i] = (int32_t)v[i];
+        }
+    } else if (st != RIGCAL_STATUS_NOTFOUND) {
+        return st;
+    }
+
+    if (!fs_get(root, "rigcal_outlier_count")) {
+        if (fs_get(root, "rigcal_outliers")) {
+            snprintf(msg, msg_size, "rigcal_outliers without rigcal_outlier_count");
+            return RIGCAL_STATUS_FORMAT;
+        }
+        return RIGCAL_STATUS_OK;
+    }
+    int count = 0;
+    if (fs_get_int(&count, msg, msg_size, root, "rigcal_outlier_count") != RIGCAL_STATUS_OK ||
+        count < 0) {
+        snprintf(msg, msg_size, "rigcal_outlier_count is not a count");
+        return RIGCAL_STATUS_FORMAT;
+    }
+    in->n_outliers = count;
+    if (!fs_get(root, "rigcal_outliers"))
+        return RIGCAL_STATUS_OK;
+    double o[3 * RIGCAL_CAMERA_INFO_MAX_OUTLIERS];
+    int rows = 0, cols = 0;
+    st = fs_get_matrix(o, 3 * RIGCAL_CAMERA_INFO_MAX_OUTLIERS, &rows, &cols, msg, msg_size, root,
+                       "rigcal_outliers");
+    if (st == RIGCAL_STATUS_RANGE || (st == RIGCAL_STATUS_OK && (cols != 3 || rows > count))) {
+        snprintf(msg, msg_size,
+                 "rigcal_outliers must be rows of (id, view, residual), at most %d and at most "
+                 "rigcal_outlier_count",
+                 RIGCAL_CAMERA_INFO_MAX_OUTLIERS);
+        return RIGCAL_STATUS_FORMAT;
+    }
+    if (st != RIGCAL_STATUS_OK)
+        return st;
+    for (int i = 0; i < rows; i++) {
+        const double *r = &o[3 * i];
+        if (!(r[0] == floor(r[0]) && fabs(r[0]) <= INT32_MAX && r[1] == floor(r[1]) && r[1] >= 0 &&
+              r[1] < (double)(in->n_views > 0 ? in->n_views : INT32_MAX) && r[2] >= 0)) {
+            snprintf(msg, msg_size, "rigcal_outliers row %d is not (id, view, residual)", i);
+            return RIGCAL_STATUS_FORMAT;
+        }
+        in->outliers[i] = (rigcal_camera_outlier_t){(int32_t)r[0], (int32_t)r[1], r[2]};
+    }
+    in->n_outliers_listed = rows;
+    return RIGCAL_STATUS_OK;
 }
 
 static rigcal_status_t parse_tree(rigcal_camera_t *camera, rigcal_camera_info_t *info,
@@ -131,6 +245,9 @@ static rigcal_status_t parse_tree(rigcal_camera_t *camera, rigcal_camera_info_t 
                 return refuse(error, RIGCAL_STATUS_FORMAT, "%s", msg);
             in.n_views = v;
         }
+        st = parse_views_and_outliers(&in, msg, sizeof msg, root);
+        if (st != RIGCAL_STATUS_OK)
+            return refuse(error, st, "%s", msg);
         copy_string(in.source, sizeof in.source, fs_get(root, "rigcal_source"));
         copy_string(in.created, sizeof in.created, fs_get(root, "rigcal_created"));
         *info = in;
@@ -211,6 +328,12 @@ rigcal_status_t rigcal_camera_file_save(rigcal_file_error_t *error, const char *
     rigcal_camera_info_init(&none);
     if (!info)
         info = &none;
+    if (info->n_view_rms < 0 || info->n_view_rms > RIGCAL_CAMERA_INFO_MAX_VIEWS ||
+        info->n_view_rms > (info->n_views > 0 ? info->n_views : 0) || info->n_outliers_listed < 0 ||
+        info->n_outliers_listed > RIGCAL_CAMERA_INFO_MAX_OUTLIERS ||
+        info->n_outliers_listed > (info->n_outliers > 0 ? info->n_outliers : 0))
+        return refuse(error, RIGCAL_STATUS_INVAL, "%s",
+                      "camera info: per-view or outlier counts out of range");
     fs_writer_t w;
     fs_writer_init(&w);
     fs_write_int(&w, "rigcal_format_version", RIGCAL_CAMERA_FILE_VERSION);
@@ -234,6 +357,25 @@ rigcal_status_t rigcal_camera_file_save(rigcal_file_error_t *error, const char *
         fs_write_matrix(&w, "rigcal_sigma", 1, np, info->sigma);
     if (info->n_views > 0)
         fs_write_int(&w, "rigcal_views", info->n_views);
+    if (info->n_view_rms > 0) {
+        double pts[RIGCAL_CAMERA_INFO_MAX_VIEWS];
+        for (int i = 0; i < info->n_view_rms; i++)
+            pts[i] = info->view_points[i];
+        fs_write_matrix(&w, "rigcal_view_rms", 1, info->n_view_rms, info->view_rms_px);
+        fs_write_matrix(&w, "rigcal_view_points", 1, info->n_view_rms, pts);
+    }
+    if (info->n_outliers >= 0) {
+        fs_write_int(&w, "rigcal_outlier_count", info->n_outliers);
+        if (info->n_outliers_listed > 0) {
+            double o[3 * RIGCAL_CAMERA_INFO_MAX_OUTLIERS];
+            for (int i = 0; i < info->n_outliers_listed; i++) {
+                o[3 * i] = info->outliers[i].id;
+                o[3 * i + 1] = info->outliers[i].view;
+                o[3 * i + 2] = info->outliers[i].residual_px;
+            }
+            fs_write_matrix(&w, "rigcal_outliers", info->n_outliers_listed, 3, o);
+        }
+    }
     if (info->source[0])
         fs_write_string(&w, "rigcal_source", info->source);
     char created[32];

@@ -15,3 +15,11 @@ target_include_directories(bench_calib PRIVATE ${PROJECT_SOURCE_DIR}/tests/unit)
 target_link_libraries(bench_calib PRIVATE rigcal m)
 add_test(NAME bench_calib_smoke COMMAND bench_calib --quick)
 set_tests_properties(bench_calib_smoke PROPERTIES LABELS "bench" TIMEOUT 600)
+
+# Calibration on rendered sets with known truth: detector + re-corrected fit against the truth.
+add_executable(bench_calib_render bench_calib_render.c)
+rigcal_target_defaults(bench_calib_render)
+target_include_directories(bench_calib_render PRIVATE ${PROJECT_SOURCE_DIR}/tests/unit)
+target_link_libraries(bench_calib_render PRIVATE rigcal rigcal_render m)
+add_test(NAME bench_calib_render_smoke COMMAND bench_calib_render --quick)
+set_tests_properties(bench_calib_render_smoke PROPERTIES LABELS "bench" TIMEOUT 900)

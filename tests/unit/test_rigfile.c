@@ -178,6 +178,110 @@ static void test_rigfile_round_trip_is_exact(void **state)
     assert_int_equal(count_entries(tmpdir), RIGCAL_MODEL_COUNT_); /* no temporary files left */
 }
 
+/* Per-view RMS, point counts and outliers survive the round trip; a file says when none were
+ * recorded. */
+static void test_rigfile_views_and_outliers_round_trip(void **state)
+{
+    (void)state;
+    rigcal_camera_t cam, back;
+    rigcal_camera_init(&cam, RIGCAL_MODEL_BROWN5, 1280, 960, 900, 903, 640.5, 480.25);
+    cam.dist[0] = -0.35;
+    rigcal_camera_info_t info, info_back;
+    rigcal_camera_info_init(&info);
+    assert_int_equal(info.n_outliers, -1);
+    assert_int_equal(info.n_view_rms, 0);
+    info.n_views = 3;
+    info.n_view_rms = 3;
+    for (int i = 0; i < 3; i++) {
+        info.view_rms_px[i] = 0.01 * (i + 1) / 3.0;
+        info.view_points[i] = 40 + i;
+    }
+    info.n_outliers = 5; /* more than listed: the list is capped */
+    info.n_outliers_listed = 2;
+    info.outliers[0] = (rigcal_camera_outlier_t){17, 0, 3.25};
+    info.outliers[1] = (rigcal_camera_outlier_t){-3, 2, 12.0 / 7};
+    snprintf(info.source, sizeof info.source, "rigcal calibrate: target agrid:4x11:20:5, 3 views");
+    char path[128];
+    snprintf(path, sizeof path, "%s/extras.yaml", tmpdir);
+    rigcal_file_error_t err;
+    assert_int_equal(rigcal_camera_file_save(&err, path, &cam, &info), RIGCAL_STATUS_OK);
+    assert_int_equal(rigcal_camera_file_load(&back, &info_back, &err, path), RIGCAL_STATUS_OK);
+    assert_int_equal(info_back.n_view_rms, 3);
+    assert_memory_equal(info_back.view_rms_px, info.view_rms_px, 3 * sizeof(double));
+    assert_memory_equal(info_back.view_points, info.view_points, 3 * sizeof(int32_t));
+    assert_true(isnan(info_back.view_rms_px[3]));
+    assert_int_equal(info_back.n_outliers, 5);
+    assert_int_equal(info_back.n_outliers_listed, 2);
+    for (int i = 0; i < 2; i++) {
+        assert_int_equal(info_back.outliers[i].id, info.outliers[i].id);
+        assert_int_equal(info_back.outliers[i].view, info.outliers[i].view);
+        assert_true(info_back.outliers[i].residual_px == info.outliers[i].residual_px);
+    }
+    assert_string_equal(info_back.source, info.source);
+
+    /* Zero outliers is recorded as such, unlike "not recorded". */
+    info.n_outliers = 0;
+    info.n_outliers_listed = 0;
+    assert_int_equal(rigcal_camera_file_save(&err, path, &cam, &info), RIGCAL_STATUS_OK);
+    assert_int_equal(rigcal_camera_file_load(&back, &info_back, &err, path), RIGCAL_STATUS_OK);
+    assert_int_equal(info_back.n_outliers, 0);
+    assert_int_equal(rigcal_camera_file_save(&err, path, &cam, NULL), RIGCAL_STATUS_OK);
+    assert_int_equal(rigcal_camera_file_load(&back, &info_back, &err, path), RIGCAL_STATUS_OK);
+    assert_int_equal(info_back.n_outliers, -1);
+    assert_int_equal(info_back.n_view_rms, 0);
+    unlink(path);
+}
+
+/* Counts out of range are refused before anything is written; malformed extras in a file are
+ * refused naming the key. */
+static void test_rigfile_bad_views_and_outliers_refused(void **state)
+{
+    (void)state;
+    rigcal_camera_t cam, back;
+    rigcal_camera_init(&cam, RIGCAL_MODEL_PINHOLE, 640, 480, 500, 500, 320, 240);
+    char path[128];
+    snprintf(path, sizeof path, "%s/extras_bad.yaml", tmpdir);
+    rigcal_file_error_t err;
+    rigcal_camera_info_t info;
+    rigcal_camera_info_init(&info);
+    info.n_views = 2;
+    info.n_view_rms = 3; /* more views than it was made from */
+    assert_int_equal(rigcal_camera_file_save(&err, path, &cam, &info), RIGCAL_STATUS_INVAL);
+    info.n_view_rms = 0;
+    info.n_outliers = 1;
+    info.n_outliers_listed = 2; /* more listed than flagged */
+    assert_int_equal(rigcal_camera_file_save(&err, path, &cam, &info), RIGCAL_STATUS_INVAL);
+    assert_int_equal(access(path, F_OK), -1); /* nothing written */
+
+    static const struct {
+        const char *extra, *key;
+    } bad[] = {
+        {"rigcal_views: 2\nrigcal_view_rms: [0.1, 0.2, 0.3]\nrigcal_view_points: [1, 2, 3]\n",
+         "rigcal_view_rms"},
+        {"rigcal_views: 2\nrigcal_view_rms: [0.1, 0.2]\n", "rigcal_view_points"},
+        {"rigcal_views: 2\nrigcal_view_rms: [0.1, 0.2]\nrigcal_view_points: [1.5, 2]\n",
+         "rigcal_view_points"},
+        {"rigcal_views: 2\nrigcal_view_rms: [0.1, -0.2]\nrigcal_view_points: [1, 2]\n",
+         "rigcal_view_rms"},
+        {"rigcal_views: 2\nrigcal_outliers: [1, 0, 2.0]\n", "rigcal_outlier_count"},
+        {"rigcal_views: 2\nrigcal_outlier_count: 1\nrigcal_outliers: [1, 0]\n", "rigcal_outliers"},
+        {"rigcal_views: 2\nrigcal_outlier_count: 1\nrigcal_outliers: [1, 5, 2.0]\n",
+         "rigcal_outliers"},
+        {"rigcal_views: 2\nrigcal_outlier_count: -1\n", "rigcal_outlier_count"},
+    };
+    for (size_t i = 0; i < sizeof bad / sizeof bad[0]; i++) {
+        char text[1024];
+        snprintf(text, sizeof text,
+                 "%%YAML:1.0\n---\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n"
+                 "   dt: d\n   data: [500, 0, 320, 0, 500, 240, 0, 0, 1]\n%s",
+                 bad[i].extra);
+        rigcal_camera_info_t in;
+        assert_int_equal(rigcal_camera_file_parse(&back, &in, &err, text, strlen(text)),
+                         RIGCAL_STATUS_FORMAT);
+        assert_non_null(strstr(err.message, bad[i].key));
+    }
+}
+
 static void test_rigfile_failed_save_keeps_old_file(void **state)
 {
     (void)state;
@@ -348,6 +452,8 @@ int main(void)
         cmocka_unit_test(test_rigfile_reads_ros_file),
         cmocka_unit_test(test_rigfile_reads_file_opencv_wrote),
         cmocka_unit_test(test_rigfile_round_trip_is_exact),
+        cmocka_unit_test(test_rigfile_views_and_outliers_round_trip),
+        cmocka_unit_test(test_rigfile_bad_views_and_outliers_refused),
         cmocka_unit_test(test_rigfile_failed_save_keeps_old_file),
         cmocka_unit_test(test_rigfile_bad_files_refused_with_reason),
         cmocka_unit_test(test_rigfile_truncated_rigcal_file_refused),

@@ -27,6 +27,18 @@ typedef struct {
  * valid one. */
 #define RIGCAL_CAMERA_FILE_VERSION 1
 
+/* Per-view figures and outliers a camera file keeps: the first views / outliers up to these
+ * counts (the totals are kept as well). */
+#define RIGCAL_CAMERA_INFO_MAX_VIEWS 256
+#define RIGCAL_CAMERA_INFO_MAX_OUTLIERS 64
+
+/* One point the calibration flagged as an outlier (as rigcal_calib_outlier_t). */
+typedef struct {
+    int32_t id;         /* the circle's id */
+    int32_t view;       /* index of the view (0-based, in the order the views were given) */
+    double residual_px; /* |projection - detection| at the solution, px */
+} rigcal_camera_outlier_t;
+
 /* What a camera file says besides the model itself. */
 typedef struct {
     double avg_reprojection_error;          /* px RMS; NaN when unknown */
@@ -35,9 +47,21 @@ typedef struct {
     int32_t n_views;                        /* views it was fitted from; 0 when unknown */
     char source[256];                       /* what it was made from; "" when unknown */
     char created[32];                       /* UTC, ISO 8601; save fills it when empty */
+    /* Per view (rigcal_view_rms, rigcal_view_points): the RMS reprojection error of its inliers
+     * (px) and its point count, for views 0 .. n_view_rms - 1 (n_view_rms <= n_views and
+     * <= RIGCAL_CAMERA_INFO_MAX_VIEWS; 0: not recorded). */
+    int32_t n_view_rms;
+    double view_rms_px[RIGCAL_CAMERA_INFO_MAX_VIEWS];
+    int32_t view_points[RIGCAL_CAMERA_INFO_MAX_VIEWS];
+    /* Outliers (rigcal_outlier_count, rigcal_outliers: rows of id, view, residual): n_outliers
+     * flagged in all (-1: not recorded), the first n_outliers_listed of them in `outliers`
+     * (n_outliers_listed <= n_outliers and <= RIGCAL_CAMERA_INFO_MAX_OUTLIERS). */
+    int32_t n_outliers;
+    int32_t n_outliers_listed;
+    rigcal_camera_outlier_t outliers[RIGCAL_CAMERA_INFO_MAX_OUTLIERS];
 } rigcal_camera_info_t;
 
-/* Unknown everything: NaNs, zeros, empty strings. */
+/* Unknown everything: NaNs, zeros, empty strings, n_outliers -1. */
 RIGCAL_API void rigcal_camera_info_init(rigcal_camera_info_t *info);
 
 /* Reads a camera from FileStorage YAML text (`length` bytes): `camera_matrix` (3x3, upper
@@ -46,8 +70,11 @@ RIGCAL_API void rigcal_camera_info_init(rigcal_camera_info_t *info);
  * `image_width`/`image_height` (optional), and rigcal's `rigcal_model` (when present it decides
  * the model; otherwise 0 coefficients = pinhole, 4 or 5 = brown5, 8 = rational8). ROS-style
  * matrices (rows/cols/data without the !!opencv-matrix tag) are accepted. `info` and `error`
- * may be NULL. Returns FORMAT (message in `error`) for anything malformed, UNSUPPORTED for a
- * model rigcal does not have, NOMEM. `camera` is written only on success. */
+ * may be NULL; `info` receives the extras rigcal writes (rigcal_sigma, rigcal_views,
+ * rigcal_view_rms, rigcal_view_points, rigcal_outlier_count, rigcal_outliers, rigcal_source,
+ * rigcal_created), each checked: FORMAT for one of the wrong shape or size. Returns FORMAT (message
+ * in `error`) for anything malformed, UNSUPPORTED for a model rigcal does not have, NOMEM. `camera`
+ * is written only on success. */
 RIGCAL_API rigcal_status_t rigcal_camera_file_parse(rigcal_camera_t *camera,
                                                     rigcal_camera_info_t *info,
                                                     rigcal_file_error_t *error, const char *text,
@@ -62,7 +89,9 @@ RIGCAL_API rigcal_status_t rigcal_camera_file_load(rigcal_camera_t *camera,
  * folder, fsync, rename, fsync of the folder, so a reader sees the old file or the new one,
  * never a mix. The file holds OpenCV's keys (camera_matrix, distortion_coefficients,
  * image_width, image_height, avg_reprojection_error) and rigcal's extras under `rigcal_` names.
- * INVAL for a camera failing rigcal_camera_check, IO (message in `error`). */
+ * INVAL for a camera failing rigcal_camera_check or an `info` whose counts are out of range
+ * (n_view_rms or n_outliers_listed negative or above their maximum, n_outliers_listed above
+ * n_outliers, n_view_rms above n_views), IO (message in `error`). */
 RIGCAL_API rigcal_status_t rigcal_camera_file_save(rigcal_file_error_t *error, const char *path,
                                                    const rigcal_camera_t *camera,
                                                    const rigcal_camera_info_t *info);
