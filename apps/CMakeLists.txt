@@ -25,6 +25,7 @@ add_executable(rigcal_cli
   rigcal/cmd_render.c
   rigcal/cmd_detect.c
   rigcal/cmd_calibrate.c
+  rigcal/calib_input.c
 )
 rigcal_target_defaults(rigcal_cli)
 set_target_properties(rigcal_cli PROPERTIES OUTPUT_NAME rigcal)
