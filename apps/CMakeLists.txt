@@ -26,6 +26,8 @@ add_executable(rigcal_cli
   rigcal/cmd_detect.c
   rigcal/cmd_calibrate.c
   rigcal/calib_input.c
+  rigcal/cmd_validate.c
+  rigcal/svg.c
 )
 rigcal_target_defaults(rigcal_cli)
 set_target_properties(rigcal_cli PROPERTIES OUTPUT_NAME rigcal)

@@ -164,11 +164,13 @@ static int detect_views(detections_t *d, rigcal_detector_t *det, const rendered_
         if (rigcal_detect(pts, MAX_CIRCLES, &res, det, &r->images[v], camera, NULL) !=
             RIGCAL_STATUS_OK)
             return -1;
-        /* As rigcal calibrate: a view with at least 6 identified circles is used. */
+        /* As rigcal calibrate: a view with at least 6 identified circles (all of a target with
+         * fewer) is used. */
+        const size_t need = res.n_circles < 6 ? res.n_circles : 6;
         if (res.outcome != RIGCAL_DETECT_FOUND)
             printf("    view %d%s: %zu of %zu circles%s: %s\n", v, camera ? " (with the lens)" : "",
-                   res.n_needed, res.n_circles, res.n_points >= 6 ? " (used)" : "", res.reason);
-        if (res.n_points < 6)
+                   res.n_needed, res.n_circles, res.n_points >= need ? " (used)" : "", res.reason);
+        if (res.n_points < need)
             continue;
         d->n_complete += res.outcome == RIGCAL_DETECT_FOUND;
         size_t i = d->n_views++;
@@ -383,7 +385,10 @@ static int bench_seed(int frames)
             prm.initial = &truth;
             rigcal_calib_result_t res;
             rigcal_calib_view_result_t vr;
-            if (rigcal_calibrate(&res, &vr, NULL, 0, NULL, &prm, d->views, 1) == RIGCAL_STATUS_OK) {
+            rigcal_status_t st = rigcal_calibrate(&res, &vr, NULL, 0, NULL, &prm, d->views, 1);
+            if (st != RIGCAL_STATUS_OK)
+                printf("    view %d: %s: %s\n", fr, rigcal_status_name(st), res.message);
+            if (st == RIGCAL_STATUS_OK) {
                 double fs2 = 0;
                 for (size_t k = 0; k < d->views[0].n_points; k++) {
                     const rigcal_calib_point_t *q = &d->points[0][k];
@@ -423,6 +428,7 @@ static int bench_seed(int frames)
 int main(int argc, char **argv)
 {
     int quick = argc > 1 && !strcmp(argv[1], "--quick");
+    setvbuf(stdout, NULL, _IOLBF, 0); /* progress as it comes, also into a file */
     const int views = quick ? 4 : 25, rounds = quick ? 1 : 4;
     /* The issue's hard set: wide angle (k1 -0.35), large circles close up, tilts to 70 deg,
      * vignetting and uneven light, blur 1 px, noise sigma 3. */

@@ -12,6 +12,12 @@
 
 #include <cmocka.h>
 
+#include <math.h>
+#include <unistd.h>
+
+#include "rigcal/rigfile.h"
+#include "test_calib_synth.h"
+
 typedef struct {
     int status;
     char out[65536];
@@ -21,7 +27,7 @@ typedef struct {
 /* Runs `rigcal ARGS` through the shell, capturing stdout and stderr into files. */
 static void run(run_t *r, const char *args)
 {
-    char cmd[1024];
+    char cmd[2048];
     char outp[] = "/tmp/rigcal_cli_out_XXXXXX", errp[] = "/tmp/rigcal_cli_err_XXXXXX";
     int fo = mkstemp(outp), fe = mkstemp(errp);
     assert_true(fo >= 0 && fe >= 0);
@@ -106,12 +112,279 @@ static void test_cli_unknown_command_and_no_command(void **state)
     assert_non_null(strstr(r.err, "usage: rigcal"));
 }
 
+/* ---- rigcal validate ---------------------------------------------------------------------- */
+
+/* Writes views of `p` as `rigcal detect --json` lines for the target agrid:11x4:20:5 (the synth
+ * grid shifted by (70, 100) mm: the same plane, so only the poses differ). */
+static void write_detections(const char *path, const synth_problem_t *p)
+{
+    FILE *f = fopen(path, "w");
+    assert_non_null(f);
+    for (size_t v = 0; v < p->n_views; v++) {
+        fprintf(f, "{\"image\": \"view%zu.png\", \"width\": %d, \"height\": %d, \"points\": [", v,
+                (int)p->camera.width, (int)p->camera.height);
+        for (size_t i = 0; i < p->views[v].n_points; i++) {
+            const rigcal_calib_point_t *q = &p->views[v].points[i];
+            fprintf(f, "%s{\"id\": %d, \"target\": [%.17g, %.17g], \"centre\": [%.17g, %.17g]}",
+                    i ? ", " : "", (int)q->id, q->target[0] + 70, q->target[1] + 100, q->uv[0],
+                    q->uv[1]);
+        }
+        fprintf(f, "]}\n");
+    }
+    fclose(f);
+}
+
+/* A known set: the wide-angle brown5 camera (fx = fy when `square`), `n_views` views, detections
+ * with Gaussian noise 0.2 px, written to `path`. */
+static void make_set(const char *path, size_t n_views, int square, rigcal_camera_t *truth)
+{
+    synth_problem_t *p = calloc(1, sizeof *p);
+    assert_non_null(p);
+    synth_rng_t rng = {4242};
+    synth_camera_brown5(&p->camera);
+    if (square)
+        p->camera.fy = p->camera.fx;
+    synth_target_grid(p);
+    synth_random_views(p, &rng, n_views, 0.3, 1.0);
+    synth_project(p, &rng, 0.2);
+    write_detections(path, p);
+    if (truth)
+        *truth = p->camera;
+    free(p);
+}
+
+/* The measured and predicted spread of row `name` at the first level, from the noise table. */
+static int table_row(double *measured, double *predicted, const char *out, const char *kind,
+                     const char *name)
+{
+    const char *t = strstr(out, kind);
+    if (!t)
+        return -1;
+    char key[32];
+    snprintf(key, sizeof key, "\n%-8s", name);
+    const char *r = strstr(t, key);
+    if (!r)
+        return -1;
+    return sscanf(r + strlen(key), " %lf (%lf)", measured, predicted) == 2 ? 0 : -1;
+}
+
+static void test_cli_validate_spread_matches_covariance(void **state)
+{
+    (void)state;
+    char path[] = "/tmp/rigcal_validate_XXXXXX";
+    int fd = mkstemp(path);
+    assert_true(fd >= 0);
+    close(fd);
+    make_set(path, 10, 0, NULL);
+    static run_t r;
+    char args[512];
+    /* Plain least squares: the covariance J^T J describes that estimator; the spread of 60
+     * trials estimates a standard deviation to about 10 %. */
+    snprintf(args, sizeof args,
+             "validate --target agrid:11x4:20:5 --detections %s --tests noise --sigmas 0.5 "
+             "--trials 60 --loss squared --seed 7",
+             path);
+    run(&r, args);
+    assert_int_equal(r.status, 0);
+    static const char *const rows[] = {"fx", "fy", "cx", "cy", "k1",
+                                       "k2", "p1", "p2", "k3", "centres"};
+    for (int kind = 0; kind < 2; kind++)
+        for (size_t i = 0; i < sizeof rows / sizeof rows[0]; i++) {
+            double m = 0, pr = 0;
+            assert_int_equal(
+                table_row(&m, &pr, r.out, kind ? "uniform noise" : "gaussian noise", rows[i]), 0);
+            assert_true(pr > 0);
+            assert_true(m > pr / 1.5 && m < pr * 1.5);
+        }
+    /* The same seed gives the same output; another seed other trials. */
+    static run_t again;
+    run(&again, args);
+    assert_string_equal(again.out, r.out);
+    snprintf(args, sizeof args,
+             "validate --target agrid:11x4:20:5 --detections %s --tests noise --sigmas 0.5 "
+             "--trials 60 --loss squared --seed 8",
+             path);
+    run(&again, args);
+    assert_int_equal(again.status, 0);
+    assert_string_not_equal(again.out, r.out);
+    remove(path);
+}
+
+static void test_cli_validate_known_focal_and_reference(void **state)
+{
+    (void)state;
+    char path[] = "/tmp/rigcal_validate_XXXXXX";
+    int fd = mkstemp(path);
+    assert_true(fd >= 0);
+    close(fd);
+    rigcal_camera_t truth;
+    make_set(path, 8, 1, &truth);
+    char ref[64];
+    snprintf(ref, sizeof ref, "%s.yaml", path);
+    rigcal_file_error_t err;
+    assert_int_equal(rigcal_camera_file_save(&err, ref, &truth, NULL), RIGCAL_STATUS_OK);
+    static run_t r;
+    char args[512];
+    snprintf(args, sizeof args,
+             "validate --target agrid:11x4:20:5 --detections %s --tests known --focal %.17g "
+             "--free focal --reference %s",
+             path, truth.fx, ref);
+    run(&r, args);
+    assert_int_equal(r.status, 0);
+    /* The freed focal length comes back within a few of its sigmas of the known value. */
+    const char *p = strstr(r.out, "known focal length");
+    assert_non_null(p);
+    for (int k = 0; k < 2; k++) {
+        p = strstr(p, k ? "\n  fy " : "\n  fx ");
+        assert_non_null(p);
+        double v, sigma, e, z;
+        assert_int_equal(
+            sscanf(p + 6, "%lf px, sigma %lf: error %lf px = %lf sigma", &v, &sigma, &e, &z), 4);
+        assert_true(fabs(v - truth.fx) < 1.0);
+        assert_true(fabs(z) < 4);
+    }
+    /* Against the true camera every parameter is within a few sigmas; against one whose focal
+     * length is 2 % off, fx is many sigmas off and the projections differ more. */
+    static const char *const names[] = {"fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"};
+    double rms_true = 0, rms_off = 0;
+    for (int pass = 0; pass < 2; pass++) {
+        if (pass) {
+            rigcal_camera_t off = truth;
+            off.fx *= 1.02;
+            assert_int_equal(rigcal_camera_file_save(&err, ref, &off, NULL), RIGCAL_STATUS_OK);
+            run(&r, args);
+            assert_int_equal(r.status, 0);
+        }
+        const char *t = strstr(r.out, "reference camera");
+        assert_non_null(t);
+        for (size_t i = 0; i < sizeof names / sizeof names[0]; i++) {
+            char key[16];
+            snprintf(key, sizeof key, "\n  %-6s", names[i]);
+            const char *row = strstr(t, key);
+            assert_non_null(row);
+            double ref_v, fit_v, diff, sigma, z;
+            assert_int_equal(
+                sscanf(row + strlen(key), "%lf %lf %lf %lf %lf", &ref_v, &fit_v, &diff, &sigma, &z),
+                5);
+            if (pass && i == 0)
+                assert_true(fabs(z) > 10);
+            else
+                assert_true(fabs(z) < 4);
+        }
+        p = strstr(t, "projection difference over the image");
+        assert_non_null(p);
+        assert_int_equal(sscanf(strstr(p, "rms") + 3, "%lf", pass ? &rms_off : &rms_true), 1);
+    }
+    assert_true(rms_off > 2 * rms_true);
+    remove(ref);
+    remove(path);
+}
+
+static void test_cli_validate_leave_one_out_and_subsets(void **state)
+{
+    (void)state;
+    char path[] = "/tmp/rigcal_validate_XXXXXX";
+    int fd = mkstemp(path);
+    assert_true(fd >= 0);
+    close(fd);
+    make_set(path, 6, 0, NULL);
+    char svg[64];
+    snprintf(svg, sizeof svg, "%s.svg", path);
+    static run_t r;
+    char args[512];
+    snprintf(args, sizeof args,
+             "validate --target agrid:11x4:20:5 --detections %s --tests noise,loo,subsets "
+             "--sigmas 0.1,1 --trials 5 --subset-trials 5 --svg %s",
+             path, svg);
+    run(&r, args);
+    assert_int_equal(r.status, 0);
+    const char *p = strstr(r.out, "leave one view out: 6 of 6 refits");
+    assert_non_null(p);
+    double in = 0, out = 0;
+    assert_int_equal(sscanf(strstr(p, "in the fit") + 10, "%lf px, left out %lf", &in, &out), 2);
+    /* Noise of 0.2 px: a view predicted by the others is about as good as fitted with them. */
+    assert_true(in > 0.1 && in < 0.3);
+    assert_true(out >= 0.9 * in && out < 2 * in);
+    p = strstr(r.out, "\n0.5 ");
+    assert_non_null(p);
+    char ok[16] = "";
+    double fit_rms = 0, held_out = 0;
+    assert_int_equal(sscanf(p, "%*s %15s %lf %lf", ok, &fit_rms, &held_out), 3);
+    assert_string_equal(ok, "5/5");
+    assert_true(held_out > fit_rms && held_out < 2 * fit_rms);
+    FILE *f = fopen(svg, "r");
+    assert_non_null(f);
+    char head[4096];
+    size_t n = fread(head, 1, sizeof head - 1, f);
+    head[n] = '\0';
+    fclose(f);
+    assert_non_null(strstr(head, "<svg"));
+    assert_non_null(strstr(head, "polyline"));
+    remove(svg);
+    remove(path);
+}
+
+static void test_cli_validate_bad_input(void **state)
+{
+    (void)state;
+    char path[] = "/tmp/rigcal_validate_XXXXXX";
+    int fd = mkstemp(path);
+    assert_true(fd >= 0);
+    close(fd);
+    make_set(path, 2, 0, NULL);
+    static run_t r;
+    char args[512];
+    /* Two views: nothing left to fit after leaving one out. */
+    snprintf(args, sizeof args, "validate --target agrid:11x4:20:5 --detections %s --tests loo",
+             path);
+    run(&r, args);
+    assert_int_equal(r.status, 4);
+    assert_non_null(strstr(r.err, "at least 3 views, 2 given"));
+    /* A freed focal length needs its known value. */
+    snprintf(args, sizeof args,
+             "validate --target agrid:11x4:20:5 --detections %s --free focal --tests known", path);
+    run(&r, args);
+    assert_int_equal(r.status, 2);
+    assert_non_null(strstr(r.err, "--focal"));
+    snprintf(args, sizeof args, "validate --target agrid:11x4:20:5 --detections %s --sigmas 1,0.5",
+             path);
+    run(&r, args);
+    assert_int_equal(r.status, 2);
+    assert_non_null(strstr(r.err, "--sigmas"));
+    snprintf(args, sizeof args, "validate --target agrid:11x4:20:5 --detections %s --tests fast",
+             path);
+    run(&r, args);
+    assert_int_equal(r.status, 2);
+    assert_non_null(strstr(r.err, "'fast'"));
+    /* Detections that are not on the target, and a file that is not there. */
+    snprintf(args, sizeof args, "validate --target agrid:11x4:25:5 --detections %s", path);
+    run(&r, args);
+    assert_int_equal(r.status, 3);
+    assert_non_null(strstr(r.err, "not on target"));
+    run(&r, "validate --target agrid:11x4:20:5 --detections /nonexistent/d.jsonl");
+    assert_int_equal(r.status, 3);
+    assert_non_null(strstr(r.err, "/nonexistent/d.jsonl"));
+    /* An SVG that cannot be written is an error, after the tables. */
+    snprintf(args, sizeof args,
+             "validate --target agrid:11x4:20:5 --detections %s --tests noise --trials 2 "
+             "--sigmas 0.1 --svg /nonexistent/plot.svg",
+             path);
+    run(&r, args);
+    assert_int_equal(r.status, 4);
+    assert_non_null(strstr(r.err, "/nonexistent/plot.svg"));
+    remove(path);
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
         cmocka_unit_test(test_cli_every_command_has_help),
         cmocka_unit_test(test_cli_unknown_option_is_an_error),
         cmocka_unit_test(test_cli_unknown_command_and_no_command),
+        cmocka_unit_test(test_cli_validate_spread_matches_covariance),
+        cmocka_unit_test(test_cli_validate_known_focal_and_reference),
+        cmocka_unit_test(test_cli_validate_leave_one_out_and_subsets),
+        cmocka_unit_test(test_cli_validate_bad_input),
     };
     return cmocka_run_group_tests(tests, NULL, NULL);
 }
