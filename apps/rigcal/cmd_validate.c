@@ -1017,8 +1017,9 @@ static int run(int argc, char **argv)
     }
     fprintf(stderr, "rigcal %s: fitting %s to %zu views\n", CMD, rigcal_model_name(prm.model),
             in.vs.n);
-    rigcal_status_t st = calib_fit(&base, &vr, outl, 64, &prm, &in.vs, &in.skipped, CMD,
-                                   in.det ? &in.im : NULL, in.det, in.min_points, o.rounds);
+    rigcal_status_t st =
+        calib_fit(&base, &vr, outl, 64, &prm, &in.vs, &in.skipped, CMD, in.det ? &in.im : NULL,
+                  in.target, in.det, in.min_points, o.rounds);
     if (st != RIGCAL_STATUS_OK) {
         rc = cli_error(CLI_EXIT_FAILURE, CMD, "%s: %s", rigcal_status_name(st), base.message);
         goto done;

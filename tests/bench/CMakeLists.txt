@@ -17,9 +17,12 @@ add_test(NAME bench_calib_smoke COMMAND bench_calib --quick)
 set_tests_properties(bench_calib_smoke PROPERTIES LABELS "bench" TIMEOUT 600)
 
 # Calibration on rendered sets with known truth: detector + re-corrected fit against the truth.
-add_executable(bench_calib_render bench_calib_render.c)
+# It identifies through the fitted lens as rigcal calibrate does (apps/rigcal/calib_input.c).
+add_executable(bench_calib_render bench_calib_render.c ${PROJECT_SOURCE_DIR}/apps/rigcal/calib_input.c
+                                  ${PROJECT_SOURCE_DIR}/apps/rigcal/cli.c)
 rigcal_target_defaults(bench_calib_render)
-target_include_directories(bench_calib_render PRIVATE ${PROJECT_SOURCE_DIR}/tests/unit)
-target_link_libraries(bench_calib_render PRIVATE rigcal rigcal_render m)
+target_include_directories(bench_calib_render PRIVATE ${PROJECT_SOURCE_DIR}/tests/unit
+                                                      ${PROJECT_SOURCE_DIR}/apps/rigcal)
+target_link_libraries(bench_calib_render PRIVATE rigcal rigcal_render rigcal_imageio m)
 add_test(NAME bench_calib_render_smoke COMMAND bench_calib_render --quick)
 set_tests_properties(bench_calib_render_smoke PROPERTIES LABELS "bench" TIMEOUT 900)

@@ -9,6 +9,7 @@
 #include <string.h>
 #include <time.h>
 
+#include "calib_input.h"
 #include "render.h"
 #include "rigcal/calib.h"
 #include "rigcal/camera.h"
@@ -225,33 +226,34 @@ static void projection_difference(double *rms, double *max, const rigcal_camera_
     *max = mx;
 }
 
-/* A whole calibration as `rigcal calibrate` does it on images: detect without a lens model,
- * fit, then re-detect with the fitted lens (the detector corrects the centres in undistorted
- * coordinates) and refit from the previous camera until the RMS changes by less than 0.1 %
- * (at most `max_rounds` re-detections). Prints a line per round; returns the final fit. */
+/* A whole calibration as `rigcal calibrate` does it on images (calib_fit, here with the truth
+ * compared after every round): detect without a lens model, fit, then re-detect with the fitted
+ * lens (identification and true centres in undistorted coordinates) and refit from the previous
+ * camera until the RMS changes by less than 0.1 % (at most `max_rounds` re-detections). Prints a
+ * line per round; returns the final fit. */
 static int calibrate_rendered(rigcal_calib_result_t *res, detections_t *d, const scene_t *s,
                               const rendered_t *r, const rigcal_target_t *target,
                               const rigcal_camera_t *truth, rigcal_calib_params_t *prm,
                               int max_rounds)
 {
-    /* Without a lens model a strongly distorted circle's outline is no ellipse: the first round
-     * accepts conic fits as loose as the distortion makes them (rigcal calibrate does the same);
-     * the later ones fit in undistorted coordinates with the default tolerance. */
-    rigcal_detect_params_t loose;
-    rigcal_detect_params_init(&loose);
-    loose.max_residual_px = 2.0;
-    loose.min_fill = 0.75;
-    loose.identify.max_prediction_error = 0.5;
+    /* As rigcal calibrate: the first round without a lens model; the later ones identify
+     * through the fitted lens (calib_identify_undistorted) and correct the centres with it. */
+    calib_identify_ctx_t ctx = {0};
+    rigcal_detect_params_t dp;
+    rigcal_detect_params_init(&dp);
+    dp.identify_fn = calib_identify_undistorted;
+    dp.identify_user = &ctx;
     rigcal_detector_t *det = NULL, *det0 = NULL;
-    if (rigcal_detector_create(&det, target, NULL) != RIGCAL_STATUS_OK ||
-        rigcal_detector_create(&det0, target, &loose) != RIGCAL_STATUS_OK) {
-        rigcal_detector_destroy(det);
+    if (rigcal_detector_create(&det0, target, NULL) != RIGCAL_STATUS_OK ||
+        rigcal_detector_create(&det, target, &dp) != RIGCAL_STATUS_OK) {
+        rigcal_detector_destroy(det0);
         return -1;
     }
     int rc = -1;
     rigcal_camera_t cam;
     for (int round = 0; round <= max_rounds; round++) {
         const double t0 = cpu_ms();
+        ctx.camera = &cam;
         if (detect_views(d, round ? det : det0, r, round ? &cam : NULL) != 0 || d->n_views == 0) {
             printf("  %s round %d: detection failed\n", s->name, round);
             break;
@@ -286,6 +288,7 @@ static int calibrate_rendered(rigcal_calib_result_t *res, detections_t *d, const
     }
     rigcal_detector_destroy(det);
     rigcal_detector_destroy(det0);
+    calib_identify_ctx_free(&ctx);
     return rc;
 }
 
