@@ -324,6 +324,55 @@ static void test_cli_validate_leave_one_out_and_subsets(void **state)
     remove(path);
 }
 
+/* rigcal calibrate records per-view RMS, point counts, outliers and its source in the file. */
+static void test_cli_calibrate_file_has_views_and_outliers(void **state)
+{
+    (void)state;
+    char path[] = "/tmp/rigcal_validate_XXXXXX";
+    int fd = mkstemp(path);
+    assert_true(fd >= 0);
+    close(fd);
+    synth_problem_t *p = calloc(1, sizeof *p);
+    assert_non_null(p);
+    synth_rng_t rng = {99};
+    synth_camera_brown5(&p->camera);
+    synth_target_grid(p);
+    synth_random_views(p, &rng, 6, 0.3, 1.0);
+    synth_project(p, &rng, 0.1);
+    /* One detection 25 px off: a wrong centre the fit must flag. */
+    p->points[3][7].uv[0] += 25;
+    const int32_t bad_id = p->points[3][7].id;
+    write_detections(path, p);
+    char cam[64];
+    snprintf(cam, sizeof cam, "%s.yaml", path);
+    static run_t r;
+    char args[512];
+    snprintf(args, sizeof args, "calibrate --target agrid:11x4:20:5 --detections %s -o %s", path,
+             cam);
+    run(&r, args);
+    assert_int_equal(r.status, 0);
+    rigcal_camera_t back;
+    rigcal_camera_info_t info;
+    rigcal_file_error_t err;
+    assert_int_equal(rigcal_camera_file_load(&back, &info, &err, cam), RIGCAL_STATUS_OK);
+    assert_int_equal(info.n_views, 6);
+    assert_int_equal(info.n_view_rms, 6);
+    for (int v = 0; v < 6; v++) {
+        assert_int_equal(info.view_points[v], (int)p->views[v].n_points);
+        assert_true(info.view_rms_px[v] > 0.05 && info.view_rms_px[v] < 0.3);
+    }
+    assert_int_equal(info.n_outliers, 1);
+    assert_int_equal(info.n_outliers_listed, 1);
+    assert_int_equal(info.outliers[0].view, 3);
+    assert_int_equal(info.outliers[0].id, bad_id);
+    assert_true(info.outliers[0].residual_px > 20 && info.outliers[0].residual_px < 30);
+    assert_non_null(strstr(info.source, "6 views"));
+    assert_non_null(strstr(info.source, "view0.png"));
+    free(p);
+    remove(cam);
+    remove(path);
+}
+
 static void test_cli_validate_bad_input(void **state)
 {
     (void)state;
@@ -384,6 +433,7 @@ int main(void)
         cmocka_unit_test(test_cli_validate_spread_matches_covariance),
         cmocka_unit_test(test_cli_validate_known_focal_and_reference),
         cmocka_unit_test(test_cli_validate_leave_one_out_and_subsets),
+        cmocka_unit_test(test_cli_calibrate_file_has_views_and_outliers),
         cmocka_unit_test(test_cli_validate_bad_input),
     };
     return cmocka_run_group_tests(tests, NULL, NULL);
