@@ -546,6 +546,8 @@ static int test_known(const rigcal_calib_result_t *base, const rigcal_calib_para
     if (!isnan(known_focal)) {
         printf("known focal length %.6g px:\n", known_focal);
         for (int k = 0; k < 2; k++) {
+            if (prm->fixed & (1u << k))
+                continue; /* --free fx or fy alone: the other stays at the known value */
             const double v = k ? c->fy : c->fx, e = v - known_focal;
             printf("  %s %.6f px, sigma %.4g: error %+.4f px = %+.2f sigma\n",
                    rigcal_calib_param_name(k), v, base->sigma[k], e, e / base->sigma[k]);
