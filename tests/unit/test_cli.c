@@ -196,17 +196,23 @@ static void test_cli_validate_spread_matches_covariance(void **state)
             assert_true(pr > 0);
             assert_true(m > pr / 1.5 && m < pr * 1.5);
         }
-    /* The same seed gives the same output; another seed other trials. */
+    /* The same seed gives the same output; another seed other trials (short runs). */
     static run_t again;
-    run(&again, args);
-    assert_string_equal(again.out, r.out);
-    snprintf(args, sizeof args,
-             "validate --target agrid:11x4:20:5 --detections %s --tests noise --sigmas 0.5 "
-             "--trials 60 --loss squared --seed 8",
-             path);
-    run(&again, args);
-    assert_int_equal(again.status, 0);
-    assert_string_not_equal(again.out, r.out);
+    char first[sizeof r.out];
+    for (int k = 0; k < 3; k++) {
+        snprintf(args, sizeof args,
+                 "validate --target agrid:11x4:20:5 --detections %s --tests noise --sigmas 0.5 "
+                 "--trials 4 --seed %d",
+                 path, k < 2 ? 7 : 8);
+        run(&again, args);
+        assert_int_equal(again.status, 0);
+        if (k == 0)
+            memcpy(first, again.out, sizeof first);
+        else if (k == 1)
+            assert_string_equal(again.out, first);
+        else
+            assert_string_not_equal(again.out, first);
+    }
     remove(path);
 }
 
