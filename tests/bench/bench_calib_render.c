@@ -432,7 +432,7 @@ int main(int argc, char **argv)
 {
     int quick = argc > 1 && !strcmp(argv[1], "--quick");
     setvbuf(stdout, NULL, _IOLBF, 0); /* progress as it comes, also into a file */
-    const int views = quick ? 4 : 25, rounds = quick ? 1 : 4;
+    const int views = quick ? 10 : 25, rounds = quick ? 2 : 4;
     /* The issue's hard set: wide angle (k1 -0.35), large circles close up, tilts to 70 deg,
      * vignetting and uneven light, blur 1 px, noise sigma 3. */
     const scene_t hard = {"hard: wide angle, large circles",
