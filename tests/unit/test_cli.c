@@ -379,6 +379,45 @@ static void test_cli_calibrate_file_has_views_and_outliers(void **state)
     remove(path);
 }
 
+/* A wide-angle lens (k1 -0.35) close up: without a lens model the bent lattice of two views
+ * cannot be placed on the target; the re-detection identifies through the fitted lens and
+ * uses every view. */
+static void test_cli_calibrate_redetects_through_the_lens(void **state)
+{
+    (void)state;
+    char dir[] = "/tmp/rigcal_wide_XXXXXX";
+    assert_non_null(mkdtemp(dir));
+    static const char *const looks[] = {"200,10,0,0",    "210,35,90,20", "190,50,180,40",
+                                        "220,60,270,60", "200,40,45,80", "230,65,135,100"};
+    static run_t r;
+    char args[1024];
+    for (int i = 0; i < 6; i++) {
+        snprintf(args, sizeof args,
+                 "render --target agrid:11x4:20:9 --width 640 --height 480 --fx 350 --fy 350.75 "
+                 "--dist -0.35,0.12,0.0006,-0.0004,0 --look %s --blur 1 --noise 3 --vignetting "
+                 "0.3 --gradient 0.3 -o %s/w%d.png",
+                 looks[i], dir, i);
+        run(&r, args);
+        assert_int_equal(r.status, 0);
+    }
+    snprintf(args, sizeof args, "calibrate --target agrid:11x4:20:9 -o %s/cam.yaml %s/w*.png", dir,
+             dir);
+    run(&r, args);
+    assert_int_equal(r.status, 0);
+    assert_non_null(strstr(r.err, "skipped")); /* the first round could not use every view */
+    char path[128];
+    snprintf(path, sizeof path, "%s/cam.yaml", dir);
+    rigcal_camera_t cam;
+    rigcal_camera_info_t info;
+    rigcal_file_error_t err;
+    assert_int_equal(rigcal_camera_file_load(&cam, &info, &err, path), RIGCAL_STATUS_OK);
+    assert_int_equal(info.n_views, 6);
+    assert_true(fabs(cam.fx - 350) < 5 * info.sigma[0]);
+    assert_true(fabs(cam.dist[0] + 0.35) < 5 * info.sigma[5]);
+    snprintf(args, sizeof args, "rm -rf '%s'", dir);
+    assert_int_equal(system(args), 0);
+}
+
 static void test_cli_validate_bad_input(void **state)
 {
     (void)state;
@@ -440,6 +479,7 @@ int main(void)
         cmocka_unit_test(test_cli_validate_known_focal_and_reference),
         cmocka_unit_test(test_cli_validate_leave_one_out_and_subsets),
         cmocka_unit_test(test_cli_calibrate_file_has_views_and_outliers),
+        cmocka_unit_test(test_cli_calibrate_redetects_through_the_lens),
         cmocka_unit_test(test_cli_validate_bad_input),
     };
     return cmocka_run_group_tests(tests, NULL, NULL);
