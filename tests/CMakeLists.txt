@@ -55,6 +55,8 @@ if(RIGCAL_BUILD_APPS)
   rigcal_add_test(cli LIBS rigcal_imageio)
   target_compile_definitions(test_cli PRIVATE RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>")
   add_dependencies(test_cli rigcal_cli)
+  # rigcal validate's Monte Carlo and the rendered wide-angle set: minutes under a sanitizer.
+  set_tests_properties(cli PROPERTIES TIMEOUT 900)
   add_subdirectory(bench)
 endif()
 
