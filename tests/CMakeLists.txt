@@ -79,6 +79,8 @@ if(RIGCAL_BUILD_APPS)
   target_compile_definitions(test_record PRIVATE RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>")
   add_dependencies(test_record rigcal_cli)
   rigcal_cli_test(cli_triangulate)
+  # rigcal validate's Monte Carlo and the rendered wide-angle set: minutes under a sanitizer.
+  set_tests_properties(cli PROPERTIES TIMEOUT 900)
   add_subdirectory(bench)
 endif()
 
