@@ -38,10 +38,38 @@ bool finite_pose(const double rt[6])
     return true;
 }
 
+// The normalised undistorted coordinates of pixel `uv`. Where the lens model folds over (past
+// the image region it was fitted to, e.g. a far corner of a strong k3 fit), the pixel has no
+// inverse; then the farthest point towards the principal point on the same ray that has one
+// stands in for it (bisection). OpenCV's fixed 5 iterations return some value there instead.
+bool unproject_inward(double xy[2], const rigcal_camera_t &cam, const double uv[2])
+{
+    if (rigcal_camera_unproject(xy, nullptr, &cam, uv) == RIGCAL_STATUS_OK)
+        return true;
+    double lo = 0, hi = 1, best[2] = {0, 0};
+    bool found = false;
+    for (int i = 0; i < 40; i++) {
+        const double s = 0.5 * (lo + hi);
+        const double p[2] = {cam.cx + s * (uv[0] - cam.cx), cam.cy + s * (uv[1] - cam.cy)};
+        double q[2];
+        if (rigcal_camera_unproject(q, nullptr, &cam, p) == RIGCAL_STATUS_OK) {
+            lo = s;
+            best[0] = q[0];
+            best[1] = q[1];
+            found = true;
+        } else {
+            hi = s;
+        }
+    }
+    xy[0] = best[0];
+    xy[1] = best[1];
+    return found;
+}
+
 // OpenCV's icvGetRectangles: a 9x9 grid over the source image, undistorted, rotated by R and
 // projected with the new camera matrix; the outer rectangle bounds every point, the inner one
-// lies inside the grid's border. Points that do not undistort (past the lens model's fold-over)
-// are left out; false when a border keeps no point.
+// lies inside the grid's border (grid points past the lens's fold-over as unproject_inward).
+// False when a border keeps no point.
 bool rectangles(double inner[4], double outer[4], const rigcal_camera_t &cam, const Mat3 &r,
                 double f, double cx, double cy)
 {
@@ -54,7 +82,7 @@ bool rectangles(double inner[4], double outer[4], const rigcal_camera_t &cam, co
             const double uv[2] = {x * (cam.width - 1.0) / (n - 1),
                                   y * (cam.height - 1.0) / (n - 1)};
             double xy[2];
-            if (rigcal_camera_unproject(xy, nullptr, &cam, uv) != RIGCAL_STATUS_OK)
+            if (!unproject_inward(xy, cam, uv))
                 continue;
             const Vec3 p = r * Vec3(xy[0], xy[1], 1.0);
             if (!(p.z() > 0))
@@ -133,7 +161,7 @@ rigcal_status_t rectify(double r1_out[9], double r2_out[9], double p1_out[12], d
         for (int i = 0; i < 4; i++) {
             const double uv[2] = {(i % 2) * (nx - 1), (i < 2 ? 0 : 1) * (ny - 1)};
             double xy[2];
-            if (rigcal_camera_unproject(xy, nullptr, &cam, uv) != RIGCAL_STATUS_OK)
+            if (!unproject_inward(xy, cam, uv))
                 continue;
             const Vec3 p = rk * Vec3(xy[0], xy[1], 1.0);
             if (!(p.z() > 0))

@@ -382,6 +382,39 @@ static void test_rig_rectify_parallel_rig_is_identity(void **state)
                      RIGCAL_STATUS_INVAL);
 }
 
+static void test_rig_rectify_lens_folding_over_at_the_corners(void **state)
+{
+    (void)state;
+    /* k1 = -0.5: the distorted radius peaks at 0.54 (r = 0.82), but the corners of this image
+     * lie at distorted radius 1, which no point maps to. A lens fitted to the image centre
+     * can be like that; the rectification must still come out (corners taken inward). */
+    rigcal_rig_t rig = make_rig(RIGCAL_MODEL_BROWN5, 120);
+    for (int s = 0; s < 2; s++) {
+        rigcal_camera_t *c = s ? &rig.right : &rig.left;
+        assert_int_equal(rigcal_camera_init(c, RIGCAL_MODEL_BROWN5, 640, 480, 400, 400, 320, 240),
+                         RIGCAL_STATUS_OK);
+        c->dist[0] = -0.5;
+    }
+    double xy[2];
+    const double corner[2] = {0, 0};
+    assert_int_not_equal(rigcal_camera_unproject(xy, NULL, &rig.left, corner), RIGCAL_STATUS_OK);
+    for (double alpha = -1; alpha <= 1; alpha += 1) {
+        assert_int_equal(rigcal_stereo_rectify(rig.r1, rig.r2, rig.p1, rig.p2, rig.q, &rig.left,
+                                               &rig.right, rig.rt_right_left, alpha),
+                         RIGCAL_STATUS_OK);
+        assert_rotation(rig.r1);
+        assert_rotation(rig.r2);
+        assert_true(isfinite(rig.p1[0]) && rig.p1[0] > 0 && isfinite(rig.p1[2]) &&
+                    isfinite(rig.p1[6]));
+        const double X[3] = {50, -30, 800};
+        double ul[2], ur[2];
+        rectified_pixel(ul, &rig, 0, X);
+        rectified_pixel(ur, &rig, 1, X);
+        assert_near(ul[1], ur[1], 1e-9);
+    }
+    assert_int_equal(rigcal_rig_derive(&rig), RIGCAL_STATUS_OK);
+}
+
 typedef struct {
     const char *name;
     int width, height;
@@ -1017,6 +1050,7 @@ int main(void)
         cmocka_unit_test(test_rig_rectified_rows_match_and_q_gives_depth),
         cmocka_unit_test(test_rig_rectify_alpha_zero_keeps_valid_pixels_one_keeps_all),
         cmocka_unit_test(test_rig_rectify_parallel_rig_is_identity),
+        cmocka_unit_test(test_rig_rectify_lens_folding_over_at_the_corners),
         cmocka_unit_test(test_rig_rectify_matches_opencv),
         cmocka_unit_test(test_rig_rectify_matches_opencv_steps_with_exact_lens_inverse),
         cmocka_unit_test(test_rig_round_trip_is_exact),
