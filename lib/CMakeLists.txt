@@ -19,6 +19,7 @@ add_library(rigcal
   src/calib_global.cpp
   src/rigfile.c
   src/stereo_matrices.cpp
+  src/triangulate.c
 )
 add_library(rigcal::rigcal ALIAS rigcal)
 rigcal_target_defaults(rigcal)
