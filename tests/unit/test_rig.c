@@ -24,6 +24,7 @@
 
 #include "rigcal/rigfile.h"
 #include "rigcal/stereo.h"
+#include "test_tmpdir.h"
 
 /* Agreement with OpenCV's rectification in pixels, for lenses without and with distortion (see
  * test_rig_rectify_matches_opencv for why they differ). */
@@ -106,26 +107,14 @@ static char tmpdir[64];
 static int make_tmpdir(void **state)
 {
     (void)state;
-    snprintf(tmpdir, sizeof tmpdir, "/tmp/rigcal_rig_XXXXXX");
-    return mkdtemp(tmpdir) ? 0 : -1;
+    return test_tmpdir_make(tmpdir, sizeof tmpdir, "rig");
 }
 
 static int remove_tmpdir(void **state)
 {
     (void)state;
-    DIR *d = opendir(tmpdir);
-    struct dirent *e;
-    char p[512];
-    while (d && (e = readdir(d))) {
-        if (!strcmp(e->d_name, ".") || !strcmp(e->d_name, ".."))
-            continue;
-        snprintf(p, sizeof p, "%s/%s", tmpdir, e->d_name);
-        if (unlink(p) != 0)
-            rmdir(p);
-    }
-    if (d)
-        closedir(d);
-    return rmdir(tmpdir);
+    test_tmpdir_remove(tmpdir);
+    return 0;
 }
 
 /* Entries of `dir` whose names start with `prefix` ("" for all but . and ..). */
