@@ -26,6 +26,7 @@ add_executable(rigcal_cli
   rigcal/cmd_detect.c
   rigcal/cmd_calibrate.c
   rigcal/cmd_export.c
+  rigcal/cmd_stereo.c
   rigcal/cmd_triangulate.c
 )
 rigcal_target_defaults(rigcal_cli)

@@ -55,6 +55,7 @@ extern const cli_command_t cli_cmd_calibrate;
 extern const cli_command_t cli_cmd_render;
 extern const cli_command_t cli_cmd_detect;
 extern const cli_command_t cli_cmd_export;
+extern const cli_command_t cli_cmd_stereo;
 extern const cli_command_t cli_cmd_record;
 extern const cli_command_t cli_cmd_triangulate;
 

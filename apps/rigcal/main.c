@@ -10,6 +10,7 @@ static const cli_command_t *const commands[] = {
     &cli_cmd_calibrate,
     &cli_cmd_render,
     &cli_cmd_export,
+    &cli_cmd_stereo,
     &cli_cmd_record,
     &cli_cmd_triangulate,
 };

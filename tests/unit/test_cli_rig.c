@@ -9,22 +9,21 @@
 #include <unistd.h>
 
 #include "rigcal/rigfile.h"
+#include "test_tmpdir.h"
 
 static char tmpdir[64];
 
 static int make_tmpdir(void **state)
 {
     (void)state;
-    snprintf(tmpdir, sizeof tmpdir, "/tmp/rigcal_cli_rig_XXXXXX");
-    return mkdtemp(tmpdir) ? 0 : -1;
+    return test_tmpdir_make(tmpdir, sizeof tmpdir, "cli_rig");
 }
 
 static int remove_tmpdir(void **state)
 {
     (void)state;
-    char cmd[128];
-    snprintf(cmd, sizeof cmd, "rm -rf '%s'", tmpdir);
-    return system(cmd) == 0 ? 0 : -1;
+    test_tmpdir_remove(tmpdir);
+    return 0;
 }
 
 static size_t read_text(char *buf, size_t cap, const char *path)
@@ -230,12 +229,217 @@ static void test_cli_rig_export_bad_input(void **state)
     assert_int_equal(r.status, 0);
 }
 
+/* ---- rigcal stereo on rendered rigs ------------------------------------------------------- */
+
+#define TARGET "grid:6x8:20:5"
+#define CAMERA "--width 640 --height 480 --focal 800 --dist -0.1,0.05,0,0,0 --blur 0.7 --noise 1"
+#define N_VIEWS 8
+
+/* Where the target is seen from, as `render --look D,TILT,AZ,ROLL` (the target in front of the
+ * left camera; the right one is 60 mm to its right). */
+static const char *const looks[N_VIEWS] = {"600,0,0,0",    "550,30,0,10",   "650,30,90,-10",
+                                           "600,35,180,5", "580,35,270,-5", "700,20,45,15",
+                                           "520,25,135,0", "620,40,225,-15"};
+
+static void sh(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
+
+static void sh(const char *fmt, ...)
+{
+    char cmd[2048];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(cmd, sizeof cmd, fmt, ap);
+    va_end(ap);
+    if (system(cmd) != 0)
+        fail_msg("failed: %s", cmd);
+}
+
+/* Renders the views as DIR/left/vN.EXT and DIR/right/vN.EXT with `extra` render options. */
+static void render_pairs(const char *dir, const char *ext, const char *extra, int n)
+{
+    sh("mkdir -p '%s/left' '%s/right'", dir, dir);
+    for (int i = 0; i < n; i++) {
+        sh(RIGCAL_EXE_PREFIX " '%s' render --target " TARGET " " CAMERA
+                             " --stereo %s --look %s -o '%s/v%d.%s' "
+                             ">/dev/null",
+           RIGCAL_EXE, extra, looks[i], dir, i, ext);
+        sh("mv '%s/v%d-left.%s' '%s/left/v%d.%s' && mv '%s/v%d-right.%s' '%s/right/v%d.%s' && "
+           "rm -f '%s'/v%d-*.json",
+           dir, i, ext, dir, i, ext, dir, i, ext, dir, i, ext, dir, i);
+    }
+}
+
+static int same_file(const char *a, const char *b)
+{
+    static char ta[32768], tb[32768];
+    size_t na = read_text(ta, sizeof ta, a), nb = read_text(tb, sizeof tb, b);
+    return na == nb && memcmp(ta, tb, na) == 0;
+}
+
+static void test_cli_rig_stereo_calibrates_rendered_rig(void **state)
+{
+    (void)state;
+    char dir[128], rig_path[160], args[1024];
+    snprintf(dir, sizeof dir, "%s/rig60", tmpdir);
+    render_pairs(dir, "png", "--baseline 60", N_VIEWS);
+    snprintf(rig_path, sizeof rig_path, "%s/rig.yaml", tmpdir);
+    static run_t r;
+    snprintf(args, sizeof args, "stereo --target " TARGET " -o %s %s/left %s/right", rig_path, dir,
+             dir);
+    run(&r, args);
+    if (r.status != 0)
+        fail_msg("exit %d:\n%s\n%s", r.status, r.out, r.err);
+    /* The summary: both initial estimates, the joint fit, sigmas, RMS, the baseline. */
+    assert_non_null(strstr(r.out, "from target poses"));
+    assert_non_null(strstr(r.out, "from essential matrix"));
+    assert_non_null(strstr(r.out, "initial estimates disagree by"));
+    assert_non_null(strstr(r.out, "epipolar rms"));
+    assert_non_null(strstr(r.out, "baseline "));
+    assert_non_null(strstr(r.err, "wrote"));
+    /* The rig file loads (sealed, consistent) and holds the rendered rig. */
+    rigcal_rig_t rig;
+    rigcal_rig_info_t info;
+    rigcal_file_error_t err;
+    assert_int_equal(rigcal_rig_load(&rig, &info, &err, rig_path), RIGCAL_STATUS_OK);
+    assert_int_equal(rig.left.width, 640);
+    assert_int_equal(rig.left.model, RIGCAL_MODEL_BROWN5);
+    const double *rt = rig.rt_right_left;
+    assert_true(fabs(rt[3] + 60) < 0.5 && fabs(rt[4]) < 0.5 && fabs(rt[5]) < 0.5);
+    assert_true(sqrt(rt[0] * rt[0] + rt[1] * rt[1] + rt[2] * rt[2]) < 0.1 * M_PI / 180);
+    assert_true(fabs(rig.left.fx - 800) < 2 && fabs(rig.right.fy - 800) < 2);
+    assert_int_equal(info.n_pairs, N_VIEWS);
+    assert_true(info.epipolar_rms_px < 0.2 && rig.rms_px < 0.2);
+    assert_non_null(strstr(info.source, "rigcal stereo"));
+
+    /* The same views as a recording (PGM frames, frames.csv), paired by sequence. */
+    char rec[128];
+    snprintf(rec, sizeof rec, "%s/rec", tmpdir);
+    render_pairs(rec, "pgm", "--baseline 60", N_VIEWS);
+    char csv[192];
+    snprintf(csv, sizeof csv, "%s/frames.csv", rec);
+    FILE *f = fopen(csv, "w");
+    assert_non_null(f);
+    fprintf(f, "camera,sequence,timestamp_ns,file\n");
+    for (int i = 0; i < N_VIEWS; i++)
+        fprintf(f, "0,%d,%d000000,left/v%d.pgm\n1,%d,%d150000,right/v%d.pgm\n", 10 + i, 33 * i, i,
+                10 + i, 33 * i, i);
+    fclose(f);
+    snprintf(args, sizeof args, "stereo --target " TARGET " -o %s/rec.yaml %s", tmpdir, rec);
+    run(&r, args);
+    if (r.status != 0)
+        fail_msg("recording: exit %d:\n%s\n%s", r.status, r.out, r.err);
+    assert_non_null(strstr(r.out, "sequence 17"));
+    snprintf(args, sizeof args, "stereo --target " TARGET " --pair-by timestamp -o %s/rec.yaml %s",
+             tmpdir, rec);
+    run(&r, args);
+    assert_int_equal(r.status, 0);
+    snprintf(args, sizeof args,
+             "stereo --target " TARGET " --pair-by timestamp --tolerance-ms 0.1 -o %s/rec.yaml %s",
+             tmpdir, rec);
+    run(&r, args);
+    assert_int_equal(r.status, 3); /* 0.15 ms apart: nothing pairs */
+    assert_non_null(strstr(r.err, "no frame of camera 0 has a partner"));
+}
+
+static void test_cli_rig_stereo_bad_input_keeps_good_rig(void **state)
+{
+    (void)state;
+    /* The good rig written by the test before. */
+    char dir[128], rig_path[160], keep[160], args[1024];
+    snprintf(dir, sizeof dir, "%s/rig60", tmpdir);
+    snprintf(rig_path, sizeof rig_path, "%s/rig.yaml", tmpdir);
+    snprintf(keep, sizeof keep, "%s/rig.keep", tmpdir);
+    sh("cp '%s' '%s'", rig_path, keep);
+    static run_t r;
+
+    /* Left and right swapped: the baseline comes out on the wrong side. */
+    snprintf(args, sizeof args, "stereo --target " TARGET " -o %s %s/right %s/left", rig_path, dir,
+             dir);
+    run(&r, args);
+    assert_int_equal(r.status, 4);
+    assert_non_null(strstr(r.err, "swapped"));
+    assert_true(same_file(rig_path, keep));
+
+    /* A view found in one camera only: that pair is reported and skipped, the rest used. */
+    char one[128];
+    snprintf(one, sizeof one, "%s/oneside", tmpdir);
+    sh("mkdir -p '%s' && cp -r '%s/left' '%s/right' '%s/'", one, dir, dir, one);
+    sh(RIGCAL_EXE_PREFIX " '%s' render --target " TARGET " " CAMERA
+                         " --pose 0,0,0,5000,0,600 -o '%s/right/v3.png' "
+                         ">/dev/null",
+       RIGCAL_EXE, one);
+    snprintf(args, sizeof args, "stereo --target " TARGET " -o %s/one.yaml %s/left %s/right",
+             tmpdir, one, one);
+    run(&r, args);
+    if (r.status != 1)
+        fail_msg("one side: exit %d:\n%s\n%s", r.status, r.out, r.err);
+    assert_non_null(strstr(r.err, "pair 3"));
+    assert_non_null(strstr(r.err, "found in the left image only"));
+
+    /* Cameras of different resolutions. */
+    char res[128];
+    snprintf(res, sizeof res, "%s/res", tmpdir);
+    sh("mkdir -p '%s/right' && cp -r '%s/left' '%s/'", res, dir, res);
+    for (int i = 0; i < N_VIEWS; i++)
+        sh(RIGCAL_EXE_PREFIX " '%s' render --target " TARGET
+                             " --width 320 --height 240 --focal 400 --look %s -o "
+                             "'%s/right/v%d.png' >/dev/null",
+           RIGCAL_EXE, looks[i], res, i);
+    snprintf(args, sizeof args, "stereo --target " TARGET " -o %s %s/left %s/right", rig_path, res,
+             res);
+    run(&r, args);
+    assert_int_equal(r.status, 3);
+    assert_non_null(strstr(r.err, "different resolutions"));
+    assert_true(same_file(rig_path, keep));
+
+    /* One camera's images of two sizes. */
+    sh("cp '%s/left/v1.png' '%s/right/v1.png'", dir, res);
+    run(&r, args);
+    assert_int_equal(r.status, 3);
+    assert_non_null(strstr(r.err, "one size"));
+
+    /* An unreadable image is named. */
+    sh("cp -r '%s/left' '%s/right' '%s/' && printf 'not an image' > '%s/left/v5.png'", dir, dir,
+       res, res);
+    run(&r, args);
+    assert_int_equal(r.status, 3);
+    assert_non_null(strstr(r.err, "v5.png"));
+    assert_true(same_file(rig_path, keep));
+
+    /* Folders that cannot be paired by name. */
+    sh("rm '%s/left/v5.png'", res);
+    run(&r, args);
+    assert_int_equal(r.status, 3);
+    assert_non_null(strstr(r.err, "same number"));
+
+    /* A near-zero baseline. */
+    char flat[128];
+    snprintf(flat, sizeof flat, "%s/flat", tmpdir);
+    render_pairs(flat, "png", "--baseline 0.2", 4);
+    snprintf(args, sizeof args, "stereo --target " TARGET " -o %s %s/left %s/right", rig_path, flat,
+             flat);
+    run(&r, args);
+    assert_int_equal(r.status, 4);
+    assert_non_null(strstr(r.err, "baseline"));
+    assert_true(same_file(rig_path, keep));
+
+    /* Usage errors. */
+    run(&r, "stereo --target " TARGET " left right");
+    assert_int_equal(r.status, 2);
+    run(&r, "stereo --target " TARGET " -o x.yaml a b c");
+    assert_int_equal(r.status, 2);
+    run(&r, "stereo --target " TARGET " --fix-intrinsics -o x.yaml a b");
+    assert_int_equal(r.status, 2);
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
         cmocka_unit_test(test_cli_rig_export_ros_reads_back),
         cmocka_unit_test(test_cli_rig_export_kalibr_and_its_limits),
         cmocka_unit_test(test_cli_rig_export_bad_input),
+        cmocka_unit_test(test_cli_rig_stereo_calibrates_rendered_rig),
+        cmocka_unit_test(test_cli_rig_stereo_bad_input_keeps_good_rig),
     };
     return cmocka_run_group_tests(tests, make_tmpdir, remove_tmpdir);
 }
