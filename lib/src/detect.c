@@ -823,22 +823,11 @@ static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, const rigcal_
 {
     size_t n = 0;
     double contrast = 0;
-    /* The first look needs only a rough outline: half the rays. */
-    const size_t want = edge_ray_count(axes, MAX_EDGE_POINTS);
-    const size_t half = (want + 1) / 2 > 12 ? (want + 1) / 2 : 12;
-    if (detect_edges_impl(d->edges, half, &n, &contrast, d->profiles, im, centre, axes, angle,
-                          dark_inside, 0) != RIGCAL_STATUS_OK)
-        return 0;
-    if (n < 6 || 10 * n < 7 * half)
-        return 0;
-    /* Rays from the moment ellipse find the outline; once more from the algebraic fit to those
-     * points: rays centred on the true outline sample ink and plate symmetrically, where the
-     * moment ellipse's offset would leak into the level model. */
-    double c1[2], a1[2], ang1;
-    if (detect_fit_direct(c1, a1, &ang1, d->edges, n) != RIGCAL_STATUS_OK)
-        return 0;
-    if (detect_edges_impl(d->edges, MAX_EDGE_POINTS, &n, &contrast, d->profiles, im, c1, a1, ang1,
-                          dark_inside, 0) != RIGCAL_STATUS_OK ||
+    /* Rays from the moment ellipse: each edge point comes from the pixels of its own strip
+     * (detect_edges_impl), so the rays need only cross the outline near-normally; a second cast
+     * from a first fit moves the centres by under 0.002 px RMS on rendered frames. */
+    if (detect_edges_impl(d->edges, MAX_EDGE_POINTS, &n, &contrast, d->profiles, im, centre, axes,
+                          angle, dark_inside, 0, 1) != RIGCAL_STATUS_OK ||
         n < 6 || rigcal_detect_fit_conic(blob, d->edges, n) != RIGCAL_STATUS_OK)
         return 0;
     blob->contrast = dark_inside ? contrast : -contrast;
@@ -951,7 +940,7 @@ static rigcal_status_t normalised_conic(rigcal_detector_t *d, double conic[6], d
 {
     size_t n = 0;
     rigcal_status_t st = detect_edges_impl(d->edges, MAX_EDGE_POINTS, &n, NULL, d->profiles, im,
-                                           b->ellipse, b->axes, b->angle, !d->light, 0);
+                                           b->ellipse, b->axes, b->angle, !d->light, 0, 1);
     if (st != RIGCAL_STATUS_OK)
         return st;
     for (size_t i = 0; i < n; i++) {

@@ -37,9 +37,8 @@ static double sample_bilinear(const rigcal_image_t *im, double x, double y)
 }
 
 typedef struct {
-    double px, py;   /* point on the approximate ellipse */
-    double nx, ny;   /* outward unit normal */
-    double cth, sth; /* direction of the point from the centre, for the level model */
+    double px, py; /* point on the approximate ellipse */
+    double nx, ny; /* outward unit normal */
 } ray_t;
 
 /* The ray at ellipse parameter t, given (cos t, sin t). */
@@ -55,9 +54,6 @@ static void ray_at(ray_t *r, const double centre[2], double a, double b, double 
     ny /= nn;
     r->nx = cphi * nx - sphi * ny;
     r->ny = sphi * nx + cphi * ny;
-    const double dx = r->px - centre[0], dy = r->py - centre[1], dd = sqrt(dx * dx + dy * dy);
-    r->cth = dd > 0 ? dx / dd : 1;
-    r->sth = dd > 0 ? dy / dd : 0;
 }
 
 /* Samples the profile along a ray, as "dark inside" (negated for light blobs). False if it
@@ -94,15 +90,25 @@ static int profile(float *v, int ns, const rigcal_image_t *im, const ray_t *r, d
 /* Ink = lowest sample of the inner part, paper = highest of the outer part: robust to a
  * neighbouring circle entering the far end of a ray. Min and max are biased by the noise by the
  * same amount in opposite directions, so their mean is not. */
-static void levels(double *ink, double *paper, const float *v, int ns, int k_edge)
+static void levels(double *ink, double *paper, int *k_ink, int *k_paper, const float *v, int ns,
+                   int k_edge)
 {
     float lo = v[0], hi = v[ns - 1];
+    int klo = 0, khi = ns - 1;
     for (int k = 0; k <= k_edge; k++)
-        lo = v[k] < lo ? v[k] : lo;
+        if (v[k] < lo) {
+            lo = v[k];
+            klo = k;
+        }
     for (int k = k_edge; k < ns; k++)
-        hi = v[k] > hi ? v[k] : hi;
+        if (v[k] > hi) {
+            hi = v[k];
+            khi = k;
+        }
     *ink = lo;
     *paper = hi;
+    *k_ink = klo;
+    *k_paper = khi;
 }
 
 /* A neighbouring circle's ink in the outer part of the profile: after its highest sample the
@@ -146,6 +152,83 @@ static int solve3(double c[3], const double m[9], const double r[3])
     return 1;
 }
 
+/* Inverse of the standard normal CDF on [0.025, 0.975]: the central rational approximation of
+ * P. J. Acklam (2003, relative error < 1.2e-9 there). */
+static double probit(double p)
+{
+    const double q = p - 0.5, r = q * q;
+    return (((((-3.969683028665376e+01 * r + 2.209460984245205e+02) * r - 2.759285104469687e+02) *
+                  r +
+              1.383577518672690e+02) *
+                 r -
+             3.066479806614716e+01) *
+                r +
+            2.506628277459239e+00) *
+           q /
+           (((((-5.447609879822406e+01 * r + 1.615858368580409e+02) * r - 1.556989798598866e+02) *
+                  r +
+              6.680131188771972e+01) *
+                 r -
+             1.328068155288572e+01) *
+                r +
+            1);
+}
+
+/* The blurred-edge model on the pixels of one ray's strip: the pixels whose centres lie within
+ * half a pixel of the ray's line and between offsets lo and hi along it. A straight edge blurred
+ * by a Gaussian (the pixel's box adds 1/12 px^2 to its variance, nearly Gaussian too) has grey
+ * levels ink + (paper - ink) Phi((d - e) / sigma) at signed distance d: the probit
+ * z = Phi^-1(F) of the normalised level F is linear in d, z = k (d - e), k = 1 / sigma. The
+ * edge then follows from the pixels themselves, with no interpolation between them (the mid
+ * level crossing of bilinearly interpolated samples is off by up to 0.04 px at sigma 0.6,
+ * depending on the edge's phase on the pixel grid). Each pixel is weighted by the inverse
+ * variance of its z, phi(z)^2 up to the common noise factor (phi(z) ~ 1.596 F (1 - F) (1 +
+ * 0.133 z^2) to 1% for |z| <= 2). sums: w, w d, w z, w d^2, w d z, with d relative to s. */
+static void strip_sums(double sums[5], const rigcal_image_t *im, const ray_t *r, double s,
+                       double lo, double hi, double sign, double ink, double paper)
+{
+    memset(sums, 0, 5 * sizeof *sums);
+    const double sc = 0.5 * (lo + hi), hl = 0.5 * (hi - lo);
+    const double cx = r->px + sc * r->nx, cy = r->py + sc * r->ny;
+    const double ex = hl * fabs(r->nx) + 0.5 * fabs(r->ny),
+                 ey = hl * fabs(r->ny) + 0.5 * fabs(r->nx);
+    const int32_t x0 = (int32_t)fmax(ceil(cx - ex), 0),
+                  x1 = (int32_t)fmin(floor(cx + ex), im->width - 1);
+    const int32_t y0 = (int32_t)fmax(ceil(cy - ey), 0),
+                  y1 = (int32_t)fmin(floor(cy + ey), im->height - 1);
+    const double inv_c = 1 / (paper - ink);
+    double sw = 0, swd = 0, swz = 0, swdd = 0, swdz = 0;
+    for (int32_t y = y0; y <= y1; y++) {
+        const uint8_t *row = rigcal_image_row(im, y);
+        const double dy = y - r->py;
+        for (int32_t x = x0; x <= x1; x++) {
+            const double dx = x - r->px;
+            const double dn = dx * r->nx + dy * r->ny, dt = dy * r->nx - dx * r->ny;
+            if (fabs(dt) > 0.5 || dn < lo || dn > hi)
+                continue;
+            const double g = im->format == RIGCAL_IMAGE_GREY8
+                                 ? row[x]
+                                 : ((const uint16_t *)(const void *)row)[x];
+            const double f = (sign * g - ink) * inv_c;
+            if (!(f >= 0.025 && f <= 0.975))
+                continue; /* on the plateaus: no position information, z undefined */
+            const double z = probit(f);
+            const double ph = f * (1 - f) * (1 + 0.133 * z * z);
+            const double w = ph * ph, d = dn - s;
+            sw += w;
+            swd += w * d;
+            swz += w * z;
+            swdd += w * d * d;
+            swdz += w * d * z;
+        }
+    }
+    sums[0] = sw;
+    sums[1] = swd;
+    sums[2] = swz;
+    sums[3] = swdd;
+    sums[4] = swdz;
+}
+
 rigcal_status_t rigcal_detect_edges(double *points_xy, size_t capacity, size_t *count,
                                     double *contrast, const rigcal_image_t *image,
                                     const double centre[2], const double axes[2], double angle,
@@ -163,7 +246,7 @@ rigcal_status_t rigcal_detect_edges(double *points_xy, size_t capacity, size_t *
     if (!ws)
         return RIGCAL_STATUS_NOMEM;
     rigcal_status_t st = detect_edges_impl(points_xy, capacity, count, contrast, ws, image, centre,
-                                           axes, angle, dark_inside, search_px);
+                                           axes, angle, dark_inside, search_px, 1);
     free(ws);
     return st;
 }
@@ -180,7 +263,7 @@ size_t edge_ray_count(const double axes[2], size_t capacity)
 rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *count,
                                   double *contrast, float *ws, const rigcal_image_t *image,
                                   const double centre[2], const double axes[2], double angle,
-                                  int32_t dark_inside, double search_px)
+                                  int32_t dark_inside, double search_px, int32_t refine)
 {
     const double a = axes[0], b = axes[1];
     const double cphi = cos(angle), sphi = sin(angle);
@@ -199,12 +282,13 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
     if (ns < 5)
         return RIGCAL_STATUS_NOTFOUND;
     const int k_edge = (int)lround(w_in / EDGE_STEP);
+    const double w_end = -w_in + (ns - 1) * EDGE_STEP; /* the profile's outer end */
     const size_t n_rays = edge_ray_count(axes, capacity);
 
-    /* Pass 1: sample and keep every profile; ink and paper levels per ray -> first-harmonic
-     * models, which follow a linear illumination gradient across the blob without the per-ray
-     * noise. */
-    double mi[9] = {0}, ri[3] = {0}, rp[3] = {0};
+    /* Pass 1: sample and keep every profile; ink and paper levels per ray -> models linear in the
+     * ray point's offset from the centre (in units of the major semi-axis), which follow a linear
+     * illumination gradient across the blob without the per-ray noise. */
+    double mi[9] = {0}, mp[9] = {0}, ri[3] = {0}, rp[3] = {0};
     size_t n_ok = 0;
     /* Ray parameters t_i = 2 pi i / n by rotation: no trigonometry per ray (the recurrence's
      * rounding drift over 4096 steps is ~1e-13). */
@@ -222,23 +306,32 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
             continue;
         }
         double ink, paper;
-        levels(&ink, &paper, v, ns, k_edge);
-        const double f[3] = {1, r.cth, r.sth};
+        int k_ink, k_paper;
+        levels(&ink, &paper, &k_ink, &k_paper, v, ns, k_edge);
+        /* Each level belongs where it was sampled: the plate's maximum lies up to 4.5 px out,
+         * and attributed to the edge it would inflate a gradient by (R + 4.5) / R. */
+        const double s_ink = -w_in + k_ink * EDGE_STEP, s_paper = -w_in + k_paper * EDGE_STEP;
+        const double fi[3] = {1, (r.px + s_ink * r.nx - centre[0]) / a,
+                              (r.py + s_ink * r.ny - centre[1]) / a};
+        const double fp[3] = {1, (r.px + s_paper * r.nx - centre[0]) / a,
+                              (r.py + s_paper * r.ny - centre[1]) / a};
         for (int p = 0; p < 3; p++) {
-            for (int q = 0; q < 3; q++)
-                mi[3 * p + q] += f[p] * f[q];
-            ri[p] += f[p] * ink;
-            rp[p] += f[p] * paper;
+            for (int q = 0; q < 3; q++) {
+                mi[3 * p + q] += fi[p] * fi[q];
+                mp[3 * p + q] += fp[p] * fp[q];
+            }
+            ri[p] += fi[p] * ink;
+            rp[p] += fp[p] * paper;
         }
         n_ok++;
     }
     if (n_ok < 6)
         return RIGCAL_STATUS_NOTFOUND;
     double ci[3], cp[3];
-    if (!solve3(ci, mi, ri) || !solve3(cp, mi, rp)) {
+    if (!solve3(ci, mi, ri) || !solve3(cp, mp, rp)) {
         /* Rays from one side only: constant levels. */
         ci[0] = ri[0] / mi[0];
-        cp[0] = rp[0] / mi[0];
+        cp[0] = rp[0] / mp[0];
         ci[1] = ci[2] = cp[1] = cp[2] = 0;
     }
     const double mean_contrast = cp[0] - ci[0];
@@ -247,7 +340,88 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
     if (!(mean_contrast > 0))
         return RIGCAL_STATUS_NOTFOUND;
 
-    /* Pass 2: the crossing of the mid level nearest the paper side, linearly interpolated. */
+    /* Pass 2: the crossing of the mid level nearest the paper side, linearly interpolated, then
+     * (with `refine`) the pixels of the ray's strip fitted by the blurred-edge model. The ray's
+     * workspace slot is reused for the strip's sums. */
+    const double strip = refine ? 3.0 : 0.0;
+    double k_num = 0, k_den = 0;
+    ct = 1;
+    st = 0;
+    for (size_t i = 0; i < n_rays; i++) {
+        float *v = ws + i * EDGE_MAX_SAMPLES;
+        const double cti = ct, sti = st;
+        const double ct1 = ct * cd - st * sd;
+        st = st * cd + ct * sd;
+        ct = ct1;
+        if (isnan(v[0]))
+            continue;
+        ray_t r;
+        ray_at(&r, centre, a, b, cphi, sphi, cti, sti);
+        /* Illumination multiplies both levels: its variation across the blob is taken from the
+         * brighter level's first harmonic, and the darker level follows in proportion (the dark
+         * level's own harmonic, from a few dark samples near the centre, is noisy: on a 5 px
+         * circle that noise alone costs 0.01 px of centre error). */
+        const double ux = (r.px - centre[0]) / a, uy = (r.py - centre[1]) / a;
+        double ink, paper;
+        if (dark_inside) {
+            paper = cp[0] + cp[1] * ux + cp[2] * uy;
+            ink = ci[0] * paper / cp[0];
+        } else {
+            ink = ci[0] + ci[1] * ux + ci[2] * uy;
+            paper = cp[0] * ink / ci[0];
+        }
+        const double mid = 0.5 * (ink + paper);
+        /* A clear edge: the profile spans most of the blob's contrast. */
+        double lo = v[0], hi = v[0];
+        int k_hi = 0;
+        for (int k = 1; k < ns; k++) {
+            lo = v[k] < lo ? v[k] : lo;
+            if (v[k] > hi) {
+                hi = v[k];
+                k_hi = k;
+            }
+        }
+        int k = k_hi;
+        while (k > 0 && v[k - 1] >= mid)
+            k--;
+        if (hi - lo < 0.6 * mean_contrast || hi <= mid || k == 0 || !(paper > ink)) {
+            v[0] = NAN; /* no clear edge, or no dark side before the light one */
+            continue;
+        }
+        const double t = (mid - v[k - 1]) / (v[k] - v[k - 1]);
+        const double s = -w_in + ((k - 1) + t) * EDGE_STEP;
+        v[0] = (float)s;
+        if (!refine)
+            continue;
+        double sums[5];
+        /* Outwards only up to the plate's highest sample: past it the profile is flat or falls
+         * towards a neighbouring circle, whose blurred edge would pull this one. */
+        const double s_hi = -w_in + k_hi * EDGE_STEP;
+        strip_sums(sums, image, &r, s, fmax(s - strip, -w_in), fmin(s + strip, fmin(s_hi, w_end)),
+                   sign, ink, paper);
+        for (int q = 0; q < 5; q++)
+            v[1 + q] = (float)sums[q];
+        if (sums[0] > 0) {
+            k_num += sums[4] - sums[1] * sums[2] / sums[0];
+            k_den += sums[3] - sums[1] * sums[1] / sums[0];
+        }
+    }
+    /* The edge's steepness (1 / its blur sigma) pooled over the rays; each ray's offset is then
+     * its strip's weighted mean of d - z / k. */
+    const double kz = k_den > 0 ? k_num / k_den : 0;
+    const int use_fit = refine && kz > 0 && isfinite(kz);
+    /* Blur moves an edge under an illumination gradient: the image is G * (L R) = L (G * R) +
+     * sigma^2 grad L . grad (G * R) for reflectance R, illumination L linear across the blob and
+     * a Gaussian G of variance sigma^2 (by G'(t) = -t G(t) / sigma^2), so the levels normalised
+     * by L cross the mid level displaced by -sigma^2 grad L / L, towards the darker side: the
+     * whole outline is translated (0.004 px at sigma 1 on a small plate lit with a 30% gradient).
+     * sigma^2 = 1 / k^2 (the pixel's box is part of it, and of the displacement, alike). */
+    double shift[2] = {0, 0};
+    if (use_fit) {
+        const double *lc = dark_inside ? cp : ci;
+        shift[0] = lc[1] / (a * lc[0] * kz * kz);
+        shift[1] = lc[2] / (a * lc[0] * kz * kz);
+    }
     size_t n = 0;
     ct = 1;
     st = 0;
@@ -261,30 +435,14 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
             continue;
         ray_t r;
         ray_at(&r, centre, a, b, cphi, sphi, cti, sti);
-        const double ink = ci[0] + ci[1] * r.cth + ci[2] * r.sth;
-        const double paper = cp[0] + cp[1] * r.cth + cp[2] * r.sth;
-        const double mid = 0.5 * (ink + paper);
-        /* A clear edge: the profile spans most of the blob's contrast. */
-        double lo = v[0], hi = v[0];
-        int k_hi = 0;
-        for (int k = 1; k < ns; k++) {
-            lo = v[k] < lo ? v[k] : lo;
-            if (v[k] > hi) {
-                hi = v[k];
-                k_hi = k;
-            }
+        double s = v[0];
+        if (use_fit && v[1] > 0) {
+            const double ds = (v[2] - v[3] / kz) / v[1];
+            if (fabs(ds) < strip)
+                s += ds;
         }
-        if (hi - lo < 0.6 * mean_contrast || hi <= mid)
-            continue;
-        int k = k_hi;
-        while (k > 0 && v[k - 1] >= mid)
-            k--;
-        if (k == 0)
-            continue; /* no dark side before the light one */
-        const double t = (mid - v[k - 1]) / (v[k] - v[k - 1]);
-        const double s = -w_in + ((k - 1) + t) * EDGE_STEP;
-        points_xy[2 * n] = r.px + s * r.nx;
-        points_xy[2 * n + 1] = r.py + s * r.ny;
+        points_xy[2 * n] = r.px + s * r.nx + shift[0];
+        points_xy[2 * n + 1] = r.py + s * r.ny + shift[1];
         n++;
     }
     *count = n;

@@ -16,11 +16,12 @@ extern "C" {
 size_t edge_ray_count(const double axes[2], size_t capacity);
 
 /* rigcal_detect_edges without its argument checks (the pipeline has checked the image once);
- * `ws` holds edge_ray_count() * EDGE_MAX_SAMPLES floats of workspace. */
+ * `ws` holds edge_ray_count() * EDGE_MAX_SAMPLES floats of workspace. `refine` zero: the mid
+ * level crossings alone (a rough outline), else refined by the blurred-edge model. */
 rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *count,
                                   double *contrast, float *ws, const rigcal_image_t *image,
                                   const double centre[2], const double axes[2], double angle,
-                                  int32_t dark_inside, double search_px);
+                                  int32_t dark_inside, double search_px, int32_t refine);
 
 /* The algebraic (Halir-Flusser) ellipse fit alone: centre, semi-axes (major first) and angle.
  * DEGENERATE when the points do not determine an ellipse. */
