@@ -49,6 +49,8 @@ struct rigcal_detector {
     /* Threshold workspace: per tile. */
     int32_t *tmin, *tmax, *thr, *tdist;
     size_t tmin_cap, tmax_cap, thr_cap, tdist_cap;
+    int32_t *hmin, *hmax; /* tile min/max over each tile's row neighbours (3 x 1) */
+    size_t hmin_cap, hmax_cap;
     uint8_t *colbuf; /* column min/max of one tile row */
     size_t colbuf_cap;
     uint8_t *bits; /* one row's foreground bits, one byte per tile column */
@@ -70,6 +72,7 @@ struct rigcal_detector {
     int32_t *blob_comp; /* component of each blob */
     size_t blob_comp_cap;
     double edges[2 * MAX_EDGE_POINTS];
+    double edge_w[MAX_EDGE_POINTS]; /* each edge point's relative precision */
     float profiles[MAX_EDGE_POINTS * EDGE_MAX_SAMPLES];
     int32_t *blob_of_circle;
     double *centres, *targets, *conics, *ncentres;
@@ -190,6 +193,8 @@ void rigcal_detector_destroy(rigcal_detector_t *d)
     free(d->tmax);
     free(d->thr);
     free(d->tdist);
+    free(d->hmin);
+    free(d->hmax);
     free(d->bits);
     free(d->colbuf);
     free(d->fg);
@@ -281,7 +286,25 @@ static rigcal_status_t threshold_tiles(rigcal_detector_t *d, const rigcal_image_
             memcpy(cmax, rigcal_image_row(im, y0), (size_t)w);
             for (int32_t y = y0 + 1; y < y1; y++)
                 colminmax_u8(cmin, cmax, rigcal_image_row(im, y), w);
-            for (int32_t tx = 0; tx < gw; tx++) {
+            int32_t tx = 0;
+#if defined(__SSE2__)
+            /* Two tiles per 16 bytes: fold each 8-byte lane onto its first byte. */
+            for (; (tx + 2) * TILE <= w; tx += 2) {
+                __m128i lo = _mm_loadu_si128((const __m128i *)(const void *)(cmin + tx * TILE));
+                __m128i hi = _mm_loadu_si128((const __m128i *)(const void *)(cmax + tx * TILE));
+                lo = _mm_min_epu8(lo, _mm_srli_epi64(lo, 32));
+                hi = _mm_max_epu8(hi, _mm_srli_epi64(hi, 32));
+                lo = _mm_min_epu8(lo, _mm_srli_epi64(lo, 16));
+                hi = _mm_max_epu8(hi, _mm_srli_epi64(hi, 16));
+                lo = _mm_min_epu8(lo, _mm_srli_epi64(lo, 8));
+                hi = _mm_max_epu8(hi, _mm_srli_epi64(hi, 8));
+                mn[tx] = _mm_extract_epi16(lo, 0) & 0xFF;
+                mn[tx + 1] = _mm_extract_epi16(lo, 4) & 0xFF;
+                mx[tx] = _mm_extract_epi16(hi, 0) & 0xFF;
+                mx[tx + 1] = _mm_extract_epi16(hi, 4) & 0xFF;
+            }
+#endif
+            for (; tx < gw; tx++) {
                 const int32_t x0 = tx * TILE, x1 = x0 + TILE < w ? x0 + TILE : w;
                 uint8_t lo = cmin[x0], hi = cmax[x0];
                 for (int32_t x = x0 + 1; x < x1; x++) {
@@ -317,21 +340,42 @@ static rigcal_status_t threshold_tiles(rigcal_detector_t *d, const rigcal_image_
     }
     const double scale = im->format == RIGCAL_IMAGE_GREY16 ? ldexp(1.0, im->bits - 8) : 1.0;
     const int32_t floor_c = (int32_t)ceil(d->params.min_contrast * scale);
+    /* The 3x3 tile neighbourhood's min/max, separably: along rows, then down columns. */
+    if (!RESERVE(d, hmin, hmin_cap, nt) || !RESERVE(d, hmax, hmax_cap, nt))
+        return RIGCAL_STATUS_NOMEM;
+    int32_t *hmin = d->hmin, *hmax = d->hmax;
+    for (int32_t ty = 0; ty < gh; ty++) {
+        const size_t r0 = (size_t)ty * gw;
+        for (int32_t tx = 0; tx < gw; tx++) {
+            const size_t k = r0 + tx;
+            int32_t lo = tmin[k], hi = tmax[k];
+            if (tx > 0) {
+                lo = tmin[k - 1] < lo ? tmin[k - 1] : lo;
+                hi = tmax[k - 1] > hi ? tmax[k - 1] : hi;
+            }
+            if (tx + 1 < gw) {
+                lo = tmin[k + 1] < lo ? tmin[k + 1] : lo;
+                hi = tmax[k + 1] > hi ? tmax[k + 1] : hi;
+            }
+            hmin[k] = lo;
+            hmax[k] = hi;
+        }
+    }
+    /* Unreached tiles' distance: large, yet far from overflowing when a step is added. */
+    const int32_t far = INT32_MAX / 2;
     int any = 0;
     for (int32_t ty = 0; ty < gh; ty++) {
+        const int32_t *lo_up = hmin + (size_t)(ty > 0 ? ty - 1 : ty) * gw;
+        const int32_t *hi_up = hmax + (size_t)(ty > 0 ? ty - 1 : ty) * gw;
+        const int32_t *lo_dn = hmin + (size_t)(ty + 1 < gh ? ty + 1 : ty) * gw;
+        const int32_t *hi_dn = hmax + (size_t)(ty + 1 < gh ? ty + 1 : ty) * gw;
+        const int32_t *lo_c = hmin + (size_t)ty * gw, *hi_c = hmax + (size_t)ty * gw;
         for (int32_t tx = 0; tx < gw; tx++) {
-            int32_t lo = INT32_MAX, hi = -1;
-            for (int32_t yy = ty - 1; yy <= ty + 1; yy++) {
-                if (yy < 0 || yy >= gh)
-                    continue;
-                for (int32_t xx = tx - 1; xx <= tx + 1; xx++) {
-                    if (xx < 0 || xx >= gw)
-                        continue;
-                    const size_t k = (size_t)yy * gw + xx;
-                    lo = tmin[k] < lo ? tmin[k] : lo;
-                    hi = tmax[k] > hi ? tmax[k] : hi;
-                }
-            }
+            int32_t lo = lo_c[tx], hi = hi_c[tx];
+            lo = lo_up[tx] < lo ? lo_up[tx] : lo;
+            lo = lo_dn[tx] < lo ? lo_dn[tx] : lo;
+            hi = hi_up[tx] > hi ? hi_up[tx] : hi;
+            hi = hi_dn[tx] > hi ? hi_dn[tx] : hi;
             const size_t k = (size_t)ty * gw + tx;
             if (hi - lo >= floor_c && hi - lo > 0) {
                 /* The pixel is foreground below thr (dark) or above it (light): round so that a
@@ -340,7 +384,7 @@ static rigcal_status_t threshold_tiles(rigcal_detector_t *d, const rigcal_image_
                 dist[k] = 0;
                 any = 1;
             } else {
-                dist[k] = INT32_MAX;
+                dist[k] = far;
             }
         }
     }
@@ -352,21 +396,27 @@ static rigcal_status_t threshold_tiles(rigcal_detector_t *d, const rigcal_image_
         return RIGCAL_STATUS_OK;
     }
     /* Chamfer 3-4 propagation of the nearest threshold, forward then backward. */
+#define CHAMFER_TRY(kk, step)                                                                      \
+    do {                                                                                           \
+        const int32_t dd_ = dist[kk] + (step);                                                     \
+        val = dd_ < best ? thr[kk] : val;                                                          \
+        best = dd_ < best ? dd_ : best;                                                            \
+    } while (0)
     for (int32_t ty = 0; ty < gh; ty++) {
         for (int32_t tx = 0; tx < gw; tx++) {
             const size_t k = (size_t)ty * gw + tx;
             int32_t best = dist[k];
+            if (best == 0)
+                continue; /* a contrasted tile keeps its own threshold */
             int32_t val = thr[k];
-            const int32_t nb[4][3] = {{-1, 0, 3}, {-1, -1, 4}, {0, -1, 3}, {1, -1, 4}};
-            for (int i = 0; i < 4; i++) {
-                const int32_t xx = tx + nb[i][0], yy = ty + nb[i][1];
-                if (xx < 0 || xx >= gw || yy < 0)
-                    continue;
-                const size_t kk = (size_t)yy * gw + xx;
-                if (dist[kk] != INT32_MAX && dist[kk] + nb[i][2] < best) {
-                    best = dist[kk] + nb[i][2];
-                    val = thr[kk];
-                }
+            if (tx > 0)
+                CHAMFER_TRY(k - 1, 3);
+            if (ty > 0) {
+                if (tx > 0)
+                    CHAMFER_TRY(k - gw - 1, 4);
+                CHAMFER_TRY(k - gw, 3);
+                if (tx + 1 < gw)
+                    CHAMFER_TRY(k - gw + 1, 4);
             }
             dist[k] = best;
             thr[k] = val;
@@ -376,22 +426,23 @@ static rigcal_status_t threshold_tiles(rigcal_detector_t *d, const rigcal_image_
         for (int32_t tx = gw - 1; tx >= 0; tx--) {
             const size_t k = (size_t)ty * gw + tx;
             int32_t best = dist[k];
+            if (best == 0)
+                continue;
             int32_t val = thr[k];
-            const int32_t nb[4][3] = {{1, 0, 3}, {1, 1, 4}, {0, 1, 3}, {-1, 1, 4}};
-            for (int i = 0; i < 4; i++) {
-                const int32_t xx = tx + nb[i][0], yy = ty + nb[i][1];
-                if (xx < 0 || xx >= gw || yy >= gh)
-                    continue;
-                const size_t kk = (size_t)yy * gw + xx;
-                if (dist[kk] != INT32_MAX && dist[kk] + nb[i][2] < best) {
-                    best = dist[kk] + nb[i][2];
-                    val = thr[kk];
-                }
+            if (tx + 1 < gw)
+                CHAMFER_TRY(k + 1, 3);
+            if (ty + 1 < gh) {
+                if (tx + 1 < gw)
+                    CHAMFER_TRY(k + gw + 1, 4);
+                CHAMFER_TRY(k + gw, 3);
+                if (tx > 0)
+                    CHAMFER_TRY(k + gw - 1, 4);
             }
             dist[k] = best;
             thr[k] = val;
         }
     }
+#undef CHAMFER_TRY
     return RIGCAL_STATUS_OK;
 }
 
@@ -827,8 +878,8 @@ static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, const rigcal_
      * (detect_edges_impl), so the rays need only cross the outline near-normally; a second cast
      * from a first fit moves the centres by under 0.002 px RMS on rendered frames. */
     if (detect_edges_impl(d->edges, MAX_EDGE_POINTS, &n, &contrast, d->profiles, im, centre, axes,
-                          angle, dark_inside, 0, 1) != RIGCAL_STATUS_OK ||
-        n < 6 || rigcal_detect_fit_conic(blob, d->edges, n) != RIGCAL_STATUS_OK)
+                          angle, dark_inside, 0, 1, d->edge_w) != RIGCAL_STATUS_OK ||
+        n < 6 || detect_fit_conic_weighted(blob, d->edges, d->edge_w, n) != RIGCAL_STATUS_OK)
         return 0;
     blob->contrast = dark_inside ? contrast : -contrast;
     if (10 * (size_t)blob->n_edges < 7 * edge_ray_count(blob->axes, MAX_EDGE_POINTS))
@@ -939,8 +990,9 @@ static rigcal_status_t normalised_conic(rigcal_detector_t *d, double conic[6], d
                                         const rigcal_camera_t *cam)
 {
     size_t n = 0;
-    rigcal_status_t st = detect_edges_impl(d->edges, MAX_EDGE_POINTS, &n, NULL, d->profiles, im,
-                                           b->ellipse, b->axes, b->angle, !d->light, 0, 1);
+    rigcal_status_t st =
+        detect_edges_impl(d->edges, MAX_EDGE_POINTS, &n, NULL, d->profiles, im, b->ellipse, b->axes,
+                          b->angle, !d->light, 0, 1, d->edge_w);
     if (st != RIGCAL_STATUS_OK)
         return st;
     for (size_t i = 0; i < n; i++) {
@@ -953,7 +1005,7 @@ static rigcal_status_t normalised_conic(rigcal_detector_t *d, double conic[6], d
     }
     rigcal_blob_t nb;
     memset(&nb, 0, sizeof nb);
-    st = rigcal_detect_fit_conic(&nb, d->edges, n);
+    st = detect_fit_conic_weighted(&nb, d->edges, d->edge_w, n);
     if (st != RIGCAL_STATUS_OK)
         return st;
     memcpy(conic, nb.conic, sizeof nb.conic);

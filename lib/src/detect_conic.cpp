@@ -218,8 +218,9 @@ struct FitOut {
 };
 
 /* Levenberg-Marquardt on the distances of the points with |d| <= gate. Converged when a step
- * moves no parameter by more than 1e-7 px (angle times the major axis). */
-bool geometric_fit(FitOut *out, Ellipse el, const double *xy, size_t n, double gate)
+ * moves no parameter by more than 1e-5 px (angle times the major axis). */
+bool geometric_fit(FitOut *out, Ellipse el, const double *xy, const double *wt, size_t n,
+                   double gate)
 {
     double lambda = 1e-4;
     auto eval = [&](const Ellipse &e, Mat5 *jtj, Vec5 *jtr, size_t *used) {
@@ -233,13 +234,14 @@ bool geometric_fit(FitOut *out, Ellipse el, const double *xy, size_t n, double g
             const double d = sampson_distance(&g, e, fr, xy[2 * i], xy[2 * i + 1]);
             if (!(std::fabs(d) <= gate))
                 continue;
-            ssq += d * d;
+            const double w = wt ? wt[i] : 1.0;
+            ssq += w * d * d;
             u++;
             int k = 0;
             for (int p = 0; p < 5; p++) {
-                r[p] += g(p) * d;
+                r[p] += w * g(p) * d;
                 for (int q = 0; q <= p; q++)
-                    m[k++] += g(p) * g(q);
+                    m[k++] += w * g(p) * g(q);
             }
         }
         int k = 0;
@@ -285,7 +287,7 @@ bool geometric_fit(FitOut *out, Ellipse el, const double *xy, size_t n, double g
             const double move =
                 std::max({std::fabs(step(0)), std::fabs(step(1)), std::fabs(step(2)),
                           std::fabs(step(3)), std::fabs(step(4)) * el.a});
-            if (move < 1e-7)
+            if (move < 1e-5)
                 break;
         } else {
             lambda *= 10;
@@ -310,10 +312,13 @@ bool geometric_fit(FitOut *out, Ellipse el, const double *xy, size_t n, double g
     return true;
 }
 
-rigcal_status_t fit_conic(rigcal_blob_t *blob, const double *xy, size_t n)
+rigcal_status_t fit_conic(rigcal_blob_t *blob, const double *xy, const double *wt, size_t n)
 {
     for (size_t i = 0; i < 2 * n; i++)
         if (!std::isfinite(xy[i]))
+            return RIGCAL_STATUS_INVAL;
+    for (size_t i = 0; wt && i < n; i++)
+        if (!(wt[i] > 0) || !std::isfinite(wt[i]))
             return RIGCAL_STATUS_INVAL;
     Ellipse el;
     if (!direct_fit(&el, xy, n))
@@ -333,7 +338,7 @@ rigcal_status_t fit_conic(rigcal_blob_t *blob, const double *xy, size_t n)
     const double sigma = 1.4826 * median_abs_distance(el, xy, n, rms0);
     const double gate = std::max(4 * sigma, 1e-3 * el.a + 1e-9);
     FitOut fo;
-    if (!geometric_fit(&fo, el, xy, n, gate))
+    if (!geometric_fit(&fo, el, xy, wt, n, gate))
         return RIGCAL_STATUS_NOCONVERGE;
     if (fo.used < 6)
         return RIGCAL_STATUS_DEGENERATE;
@@ -503,7 +508,19 @@ extern "C" rigcal_status_t rigcal_detect_fit_conic(rigcal_blob_t *blob, const do
     if (!blob || !points_xy || n < 6)
         return RIGCAL_STATUS_INVAL;
     try {
-        return fit_conic(blob, points_xy, n);
+        return fit_conic(blob, points_xy, nullptr, n);
+    } catch (const std::bad_alloc &) {
+        return RIGCAL_STATUS_NOMEM;
+    } catch (...) {
+        return RIGCAL_STATUS_INTERNAL;
+    }
+}
+
+extern "C" rigcal_status_t detect_fit_conic_weighted(rigcal_blob_t *blob, const double *points_xy,
+                                                     const double *weights, size_t n)
+{
+    try {
+        return n < 6 ? RIGCAL_STATUS_INVAL : fit_conic(blob, points_xy, weights, n);
     } catch (const std::bad_alloc &) {
         return RIGCAL_STATUS_NOMEM;
     } catch (...) {

@@ -10,6 +10,8 @@
 
 /* Longest profile: (in + out) / step + 1 samples. */
 #define EDGE_STEP 0.5
+/* Arc length between rays, px: each ray's edge point comes from a strip of pixels this wide. */
+#define EDGE_RAY_SPACING 2.0
 
 static double sample_bilinear(const rigcal_image_t *im, double x, double y)
 {
@@ -185,27 +187,31 @@ static double probit(double p)
  * variance of its z, phi(z)^2 up to the common noise factor (phi(z) ~ 1.596 F (1 - F) (1 +
  * 0.133 z^2) to 1% for |z| <= 2). sums: w, w d, w z, w d^2, w d z, with d relative to s. */
 static void strip_sums(double sums[5], const rigcal_image_t *im, const ray_t *r, double s,
-                       double lo, double hi, double sign, double ink, double paper)
+                       double lo, double hi, double hw, double sign, double ink, double paper)
 {
-    memset(sums, 0, 5 * sizeof *sums);
-    const double sc = 0.5 * (lo + hi), hl = 0.5 * (hi - lo);
-    const double cx = r->px + sc * r->nx, cy = r->py + sc * r->ny;
-    const double ex = hl * fabs(r->nx) + 0.5 * fabs(r->ny),
-                 ey = hl * fabs(r->ny) + 0.5 * fabs(r->nx);
-    const int32_t x0 = (int32_t)fmax(ceil(cx - ex), 0),
-                  x1 = (int32_t)fmin(floor(cx + ex), im->width - 1);
-    const int32_t y0 = (int32_t)fmax(ceil(cy - ey), 0),
-                  y1 = (int32_t)fmin(floor(cy + ey), im->height - 1);
-    const double inv_c = 1 / (paper - ink);
+    /* Walk the strip along its dominant axis u: in each pixel column (or row) only the one or two
+     * pixels within hw of the ray's line (v) are visited. dn = du nu + dv nv along the ray,
+     * dt = dv nu - du nv across it (up to sign). */
+    const int xmajor = fabs(r->nx) >= fabs(r->ny);
+    const double pu = xmajor ? r->px : r->py, pv = xmajor ? r->py : r->px;
+    const double nu = xmajor ? r->nx : r->ny, nv = xmajor ? r->ny : r->nx;
+    const int32_t umax = xmajor ? im->width - 1 : im->height - 1;
+    const int32_t vmax = xmajor ? im->height - 1 : im->width - 1;
+    const double ua = pu + fmin(lo * nu, hi * nu) - hw * fabs(nv);
+    const double ub = pu + fmax(lo * nu, hi * nu) + hw * fabs(nv);
+    const int32_t u0 = (int32_t)fmax(ceil(ua), 0), u1 = (int32_t)fmin(floor(ub), umax);
+    const double inv_c = 1 / (paper - ink), inv_nu = 1 / nu, span = fabs(hw * inv_nu);
     double sw = 0, swd = 0, swz = 0, swdd = 0, swdz = 0;
-    for (int32_t y = y0; y <= y1; y++) {
-        const uint8_t *row = rigcal_image_row(im, y);
-        const double dy = y - r->py;
-        for (int32_t x = x0; x <= x1; x++) {
-            const double dx = x - r->px;
-            const double dn = dx * r->nx + dy * r->ny, dt = dy * r->nx - dx * r->ny;
-            if (fabs(dt) > 0.5 || dn < lo || dn > hi)
+    for (int32_t u = u0; u <= u1; u++) {
+        const double du = u - pu, vc = pv + du * nv * inv_nu;
+        const int32_t v0 = (int32_t)fmax(ceil(vc - span), 0),
+                      v1 = (int32_t)fmin(floor(vc + span), vmax);
+        for (int32_t v = v0; v <= v1; v++) {
+            const double dn = du * nu + (v - pv) * nv;
+            if (dn < lo || dn > hi)
                 continue;
+            const int32_t x = xmajor ? u : v, y = xmajor ? v : u;
+            const uint8_t *row = rigcal_image_row(im, y);
             const double g = im->format == RIGCAL_IMAGE_GREY8
                                  ? row[x]
                                  : ((const uint16_t *)(const void *)row)[x];
@@ -246,24 +252,25 @@ rigcal_status_t rigcal_detect_edges(double *points_xy, size_t capacity, size_t *
     if (!ws)
         return RIGCAL_STATUS_NOMEM;
     rigcal_status_t st = detect_edges_impl(points_xy, capacity, count, contrast, ws, image, centre,
-                                           axes, angle, dark_inside, search_px, 1);
+                                           axes, angle, dark_inside, search_px, 1, NULL);
     free(ws);
     return st;
 }
 
 size_t edge_ray_count(const double axes[2], size_t capacity)
 {
-    /* About one ray per pixel of perimeter (Ramanujan's approximation), at least 24. */
+    /* One ray per EDGE_RAY_SPACING px of perimeter (Ramanujan's approximation), at least 24. */
     const double a = axes[0], b = axes[1];
     const double perim = M_PI * (3 * (a + b) - sqrt((3 * a + b) * (a + 3 * b)));
-    const double n = fmax(24.0, ceil(perim));
+    const double n = fmax(24.0, ceil(perim / EDGE_RAY_SPACING));
     return n < (double)capacity ? (size_t)n : capacity;
 }
 
 rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *count,
                                   double *contrast, float *ws, const rigcal_image_t *image,
                                   const double centre[2], const double axes[2], double angle,
-                                  int32_t dark_inside, double search_px, int32_t refine)
+                                  int32_t dark_inside, double search_px, int32_t refine,
+                                  double *weights)
 {
     const double a = axes[0], b = axes[1];
     const double cphi = cos(angle), sphi = sin(angle);
@@ -397,8 +404,10 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
         /* Outwards only up to the plate's highest sample: past it the profile is flat or falls
          * towards a neighbouring circle, whose blurred edge would pull this one. */
         const double s_hi = -w_in + k_hi * EDGE_STEP;
+        /* Half the arc length to the neighbouring rays: the strips tile the outline. */
+        const double hw = M_PI * sqrt(a * a * sti * sti + b * b * cti * cti) / (double)n_rays;
         strip_sums(sums, image, &r, s, fmax(s - strip, -w_in), fmin(s + strip, fmin(s_hi, w_end)),
-                   sign, ink, paper);
+                   hw, sign, ink, paper);
         for (int q = 0; q < 5; q++)
             v[1 + q] = (float)sums[q];
         if (sums[0] > 0) {
@@ -422,6 +431,19 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
         shift[0] = lc[1] / (a * lc[0] * kz * kz);
         shift[1] = lc[2] / (a * lc[0] * kz * kz);
     }
+    /* A refined point's variance is that of its strip's weighted mean, 1 / (k^2 sum w) up to the
+     * common noise factor: its weight is its sum w, over the mean of those sums (points left at
+     * their mid level crossing get the mean). */
+    double w_sum = 0;
+    size_t w_n = 0;
+    for (size_t i = 0; use_fit && i < n_rays; i++) {
+        const float *v = ws + i * EDGE_MAX_SAMPLES;
+        if (!isnan(v[0]) && v[1] > 0) {
+            w_sum += v[1];
+            w_n++;
+        }
+    }
+    const double w_mean = w_n ? w_sum / (double)w_n : 1.0;
     size_t n = 0;
     ct = 1;
     st = 0;
@@ -435,12 +457,16 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
             continue;
         ray_t r;
         ray_at(&r, centre, a, b, cphi, sphi, cti, sti);
-        double s = v[0];
+        double s = v[0], w = 1.0;
         if (use_fit && v[1] > 0) {
             const double ds = (v[2] - v[3] / kz) / v[1];
-            if (fabs(ds) < strip)
+            if (fabs(ds) < strip) {
                 s += ds;
+                w = v[1] / w_mean;
+            }
         }
+        if (weights)
+            weights[n] = w;
         points_xy[2 * n] = r.px + s * r.nx + shift[0];
         points_xy[2 * n + 1] = r.py + s * r.ny + shift[1];
         n++;

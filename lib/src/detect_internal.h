@@ -17,11 +17,20 @@ size_t edge_ray_count(const double axes[2], size_t capacity);
 
 /* rigcal_detect_edges without its argument checks (the pipeline has checked the image once);
  * `ws` holds edge_ray_count() * EDGE_MAX_SAMPLES floats of workspace. `refine` zero: the mid
- * level crossings alone (a rough outline), else refined by the blurred-edge model. */
+ * level crossings alone (a rough outline), else refined by the blurred-edge model. `weights` (may
+ * be NULL; room for `capacity`) receives each point's relative precision (the inverse variance of
+ * its offset along the ray up to a common factor, normalised to mean 1). */
 rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *count,
                                   double *contrast, float *ws, const rigcal_image_t *image,
                                   const double centre[2], const double axes[2], double angle,
-                                  int32_t dark_inside, double search_px, int32_t refine);
+                                  int32_t dark_inside, double search_px, int32_t refine,
+                                  double *weights);
+
+/* rigcal_detect_fit_conic with a weight per point (`weights`: n positive values, e.g. the inverse
+ * variances of the points up to a common factor, mean 1; NULL: all 1) in the geometric refinement:
+ * residual_px is then the weighted RMS distance, and the covariance (J^T W J)^-1 s^2. */
+rigcal_status_t detect_fit_conic_weighted(rigcal_blob_t *blob, const double *points_xy,
+                                          const double *weights, size_t n);
 
 /* The algebraic (Halir-Flusser) ellipse fit alone: centre, semi-axes (major first) and angle.
  * DEGENERATE when the points do not determine an ellipse. */

@@ -84,9 +84,9 @@ typedef struct {
     size_t n;
 } scene_t;
 
-static void scene_render(scene_t *s, const char *spec, int32_t w, int32_t h, double f,
-                         double tilt_deg, double spin, double ox, double oy, double z, double blur,
-                         double noise, uint64_t seed)
+static void scene_render_with(scene_t *s, const char *spec, int32_t w, int32_t h, double f,
+                              double tilt_deg, double spin, double ox, double oy, double z,
+                              const rigcal_render_params_t *rp)
 {
     memset(s, 0, sizeof *s);
     rigcal_target_error_t err;
@@ -98,14 +98,21 @@ static void scene_render(scene_t *s, const char *spec, int32_t w, int32_t h, dou
                      RIGCAL_STATUS_OK);
     make_pose(s->rt, &info, tilt_deg * M_PI / 180, 0.3, spin, ox, oy, z);
     assert_int_equal(rigcal_image_alloc(&s->image, w, h, RIGCAL_IMAGE_GREY8), RIGCAL_STATUS_OK);
+    assert_int_equal(rigcal_render(&s->image, rp, &s->camera, s->rt, s->target), RIGCAL_STATUS_OK);
+    assert_int_equal(rigcal_render_truth(s->truth, 64, &s->n, &s->camera, s->rt, s->target),
+                     RIGCAL_STATUS_OK);
+}
+
+static void scene_render(scene_t *s, const char *spec, int32_t w, int32_t h, double f,
+                         double tilt_deg, double spin, double ox, double oy, double z, double blur,
+                         double noise, uint64_t seed)
+{
     rigcal_render_params_t rp;
     rigcal_render_params_init(&rp);
     rp.blur = blur;
     rp.noise = noise;
     rp.seed = seed;
-    assert_int_equal(rigcal_render(&s->image, &rp, &s->camera, s->rt, s->target), RIGCAL_STATUS_OK);
-    assert_int_equal(rigcal_render_truth(s->truth, 64, &s->n, &s->camera, s->rt, s->target),
-                     RIGCAL_STATUS_OK);
+    scene_render_with(s, spec, w, h, f, tilt_deg, spin, ox, oy, z, &rp);
 }
 
 static void scene_free(scene_t *s)
@@ -286,7 +293,8 @@ static void test_detect_edges_exact_disc(void **state)
     const double c0[2] = {cx + 0.6, cy - 0.4}, ax[2] = {r - 0.5, r - 0.7};
     assert_int_equal(rigcal_detect_edges(pts, 512, &n, &contrast, &im, c0, ax, 0.3, 1, 0),
                      RIGCAL_STATUS_OK);
-    assert_true(n >= 100);
+    /* One ray per 2 px of a 105.6 px perimeter: 53; nearly all find the edge. */
+    assert_true(n >= 48);
     assert_true(fabs(contrast - 50000) < 500);
     double worst = 0, mean = 0;
     for (size_t i = 0; i < n; i++) {
@@ -535,6 +543,81 @@ static void test_detect_true_centre_tilted_view(void **state)
     assert_true(res.homography[8] == 1.0);
     rigcal_detector_destroy(det);
     scene_free(&s);
+}
+
+/* RMS and mean of the true-centre error over the circles of a few rendered views of an asymmetric
+ * grid (44 circles of radius r_px each), identified by the renderer's truth. */
+static void grid_centre_error(double *rms, double mean[2], double r_px, double tilt_deg,
+                              const rigcal_render_params_t *rp0, int views)
+{
+    double s2 = 0, sx = 0, sy = 0;
+    size_t n = 0;
+    for (int v = 0; v < views; v++) {
+        rigcal_render_params_t rp = *rp0;
+        rp.seed = (uint64_t)v + 1;
+        scene_t s;
+        scene_render_with(&s, "agrid:11x4:20:6", 1280, 960, 1100, tilt_deg, 0.7 + 1.9 * v, 0.03 * v,
+                          -0.02 * v, 1100 * 6 / r_px, &rp);
+        rigcal_detect_params_t p;
+        rigcal_detect_params_init(&p);
+        p.identify_fn = truth_identify;
+        p.identify_user = &s;
+        rigcal_detector_t *det;
+        assert_int_equal(rigcal_detector_create(&det, s.target, &p), RIGCAL_STATUS_OK);
+        rigcal_detect_point_t pts[44];
+        rigcal_detect_result_t res;
+        assert_int_equal(rigcal_detect(pts, 44, &res, det, &s.image, NULL, NULL), RIGCAL_STATUS_OK);
+        assert_int_equal(res.outcome, RIGCAL_DETECT_FOUND);
+        for (size_t j = 0; j < res.n_points; j++) {
+            const rigcal_render_truth_point_t *t = truth_of(&s, pts[j].id);
+            const double dx = pts[j].centre[0] - t->centre[0], dy = pts[j].centre[1] - t->centre[1];
+            s2 += dx * dx + dy * dy;
+            sx += dx;
+            sy += dy;
+            n++;
+        }
+        rigcal_detector_destroy(det);
+        scene_free(&s);
+    }
+    *rms = sqrt(s2 / (double)n);
+    mean[0] = sx / (double)n;
+    mean[1] = sy / (double)n;
+}
+
+/* Small circles with sharp edges (blur 0.5 px, r = 5 px, no noise): the mid-level crossing of
+ * bilinearly interpolated samples depends on the edge's phase on the pixel grid, and on a
+ * 24-ray outline that does not average out. Measured on these 132 circles: 0.0143 px RMS by that
+ * crossing (the detector before edges came from strips of pixels), 0.0072 px from the pixels by
+ * the blurred-edge model (over 440 circles of other such views: 0.0147 and 0.0074). The bound
+ * sits between them. */
+static void test_detect_edges_small_sharp_circles(void **state)
+{
+    (void)state;
+    rigcal_render_params_t rp;
+    rigcal_render_params_init(&rp);
+    rp.blur = 0.5;
+    double rms, mean[2];
+    grid_centre_error(&rms, mean, 5, 30, &rp, 3);
+    assert_true(rms < 0.011);
+}
+
+/* An illumination gradient across a blurred edge moves it by -sigma^2 grad L / L (see
+ * detect_edge.c): with a 30% gradient across the plate, blur 1.5 px and 6 px circles, no noise,
+ * the old level model (levels attributed to the ray's edge point, no correction) was off by
+ * 0.0090 px RMS on these 132 circles, now 0.0032 px (on 440 circles of other views: 0.0122 and
+ * 0.0037). The bound sits between them; the mean, 0.0014 px off before, within 0.0005 now. */
+static void test_detect_edges_illumination_gradient(void **state)
+{
+    (void)state;
+    rigcal_render_params_t rp;
+    rigcal_render_params_init(&rp);
+    rp.blur = 1.5;
+    rp.gradient = 0.3;
+    rp.gradient_angle = 0.4;
+    double rms, mean[2];
+    grid_centre_error(&rms, mean, 6, 0, &rp, 3);
+    assert_true(rms < 0.007);
+    assert_true(hypot(mean[0], mean[1]) < 0.003);
 }
 
 /* With a distorting lens and the camera given, centres are corrected in undistorted
@@ -873,6 +956,8 @@ int main(void)
         cmocka_unit_test(test_detect_true_centres_exact),
         cmocka_unit_test(test_detect_true_centre_tilted_view),
         cmocka_unit_test(test_detect_true_centre_distorted),
+        cmocka_unit_test(test_detect_edges_small_sharp_circles),
+        cmocka_unit_test(test_detect_edges_illumination_gradient),
         cmocka_unit_test(test_detect_cumcm2008_identified),
         cmocka_unit_test(test_detect_grey16),
         cmocka_unit_test(test_detect_bad_input_plain_images),

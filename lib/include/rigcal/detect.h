@@ -23,7 +23,8 @@ typedef struct {
     double axes[2];     /* semi-axes, major then minor, px */
     double angle;       /* direction of the major axis, radians from +u towards +v */
     double conic[6];    /* a b c d e f of a u^2 + b uv + c v^2 + d u + e v + f = 0, unit norm */
-    double residual_px; /* RMS geometric distance of the edge points to the conic, px */
+    double residual_px; /* RMS geometric distance of the edge points to the conic, px (from
+                           rigcal_detect: weighted by the points' precision, weights of mean 1) */
     double cov[4];      /* covariance of `ellipse`, px^2, row-major 2x2 */
     double area_px;     /* area of the blob, px^2 */
     double contrast;    /* plate minus circle grey level (positive for dark circles) */
@@ -151,11 +152,15 @@ RIGCAL_API rigcal_status_t rigcal_identify(int32_t *blob_of_circle, size_t capac
  *   2. components  run-length connected components (4-connected) of dark (or light) pixels,
  *                  with their holes (light components enclosed by one blob: rings);
  *   3. filters     area, fill ratio against the moment ellipse, border contact;
- *   4. edges       sub-pixel edge points along rays normal to the moment ellipse: the crossing of
- *                  the mid level between the ink and paper levels measured around the blob;
+ *   4. edges       sub-pixel edge points along rays normal to the moment ellipse, one per 2 px of
+ *                  outline: each from the grey levels of the pixels in its ray's strip, fitted by
+ *                  a Gaussian-blurred step between ink and paper levels modelled around the blob
+ *                  (a linear illumination across it, whose blur-induced shift of the edge is
+ *                  corrected);
  *   5. fit         conic fit (Halir-Flusser's stable form of Fitzgibbon's direct ellipse fit on
- *                  Hartley-normalised points, then Levenberg-Marquardt on Sampson
- *                  distances), residual, centre covariance, fit-quality filters;
+ *                  Hartley-normalised points, then Levenberg-Marquardt on Sampson distances,
+ *                  each point weighted by its precision), residual, centre covariance,
+ *                  fit-quality filters;
  *   6. identify    rigcal_identify (or the params' hook);
  *   7. centre      the true image of each circle's centre: the pole of the vanishing line
  *                  (from a homography fitted to the current centres) w.r.t. the imaged conic,
@@ -319,8 +324,17 @@ RIGCAL_API rigcal_status_t rigcal_detect_components(rigcal_component_t *componen
  * darker than its surroundings. Writes up to `capacity` (x, y) pairs into `points_xy` (2 *
  * capacity doubles), one per ray whose profile had a clear crossing; `count` receives how many.
  * `contrast` (may be NULL) receives the mean paper minus ink level (positive for dark inside).
- * Rays: about one per pixel of perimeter, at most `capacity`. INVAL, NOTFOUND (no ray found an
- * edge). */
+ * Rays: one per 2 px of perimeter, at least 24, at most `capacity`. Along each ray the mid-level
+ * crossing of the sampled profile locates the edge roughly; then the pixels of the ray's strip
+ * (within half the ray spacing of it, up to 3 px either side of that crossing, not past the
+ * profile's plate maximum) give the point: for a step blurred by a Gaussian of sigma (the
+ * pixel's box adds 1/12 px^2) the probit Phi^-1 of the normalised level is k (d - e) at distance
+ * d along the ray, k = 1 / sigma pooled over the rays, e the edge, each pixel weighted by the
+ * inverse variance of its probit. Ink and paper levels: the profiles' extremes, modelled as
+ * linear across the blob where they were sampled, the darker level in proportion to the brighter
+ * (illumination multiplies both). A linear illumination L moves a blurred edge by
+ * -sigma^2 grad L / L; the points are corrected for it. INVAL, NOTFOUND (no ray found an edge),
+ * NOMEM. */
 RIGCAL_API rigcal_status_t rigcal_detect_edges(double *points_xy, size_t capacity, size_t *count,
                                                double *contrast, const rigcal_image_t *image,
                                                const double centre[2], const double axes[2],
