@@ -217,8 +217,8 @@ struct FitOut {
     Mat5 jtj;
 };
 
-/* Levenberg-Marquardt on the distances of the points with |d| <= gate. Converged when a step
- * moves no parameter by more than 1e-5 px (angle times the major axis). */
+/* Levenberg-Marquardt on the distances of the points with |d| <= gate. Converged when the next
+ * step would move no parameter by more than 1e-5 px (angle times the major axis). */
 bool geometric_fit(FitOut *out, Ellipse el, const double *xy, const double *wt, size_t n,
                    double gate)
 {
@@ -266,6 +266,12 @@ bool geometric_fit(FitOut *out, Ellipse el, const double *xy, const double *wt, 
         const Vec5 step = -a.ldlt().solve(jtr);
         if (!step.allFinite())
             return false;
+        /* A step this small means the estimate has converged: evaluating it would only trade
+         * rounding noise in the sum of squares for rejected steps. */
+        const double move = std::max({std::fabs(step(0)), std::fabs(step(1)), std::fabs(step(2)),
+                                      std::fabs(step(3)), std::fabs(step(4)) * el.a});
+        if (move < 1e-5)
+            break;
         const Ellipse e2{el.cx + step(0), el.cy + step(1), el.a + step(2), el.b + step(3),
                          el.phi + step(4)};
         if (!(e2.a > 0 && e2.b > 0)) {
@@ -284,11 +290,6 @@ bool geometric_fit(FitOut *out, Ellipse el, const double *xy, const double *wt, 
             jtr = jtr2;
             used = used2;
             lambda = std::max(lambda / 10, 1e-9);
-            const double move =
-                std::max({std::fabs(step(0)), std::fabs(step(1)), std::fabs(step(2)),
-                          std::fabs(step(3)), std::fabs(step(4)) * el.a});
-            if (move < 1e-5)
-                break;
         } else {
             lambda *= 10;
             if (lambda > 1e6)

@@ -43,6 +43,30 @@ typedef struct {
     double nx, ny; /* outward unit normal */
 } ray_t;
 
+/* Ray parameters t_i = 2 pi i / n by rotation: no trigonometry per ray (the recurrence's
+ * rounding drift over 4096 steps is ~1e-13). */
+typedef struct {
+    double ct, st, cd, sd;
+} ray_iter_t;
+
+static void ray_iter_start(ray_iter_t *it, size_t n_rays)
+{
+    it->ct = 1;
+    it->st = 0;
+    it->cd = cos(2 * M_PI / (double)n_rays);
+    it->sd = sin(2 * M_PI / (double)n_rays);
+}
+
+/* (cos t, sin t) of the current ray, then on to the next. */
+static void ray_iter_next(ray_iter_t *it, double *ct, double *st)
+{
+    *ct = it->ct;
+    *st = it->st;
+    const double ct1 = it->ct * it->cd - it->st * it->sd;
+    it->st = it->st * it->cd + it->ct * it->sd;
+    it->ct = ct1;
+}
+
 /* The ray at ellipse parameter t, given (cos t, sin t). */
 static void ray_at(ray_t *r, const double centre[2], double a, double b, double cphi, double sphi,
                    double ct, double st)
@@ -297,17 +321,14 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
      * illumination gradient across the blob without the per-ray noise. */
     double mi[9] = {0}, mp[9] = {0}, ri[3] = {0}, rp[3] = {0};
     size_t n_ok = 0;
-    /* Ray parameters t_i = 2 pi i / n by rotation: no trigonometry per ray (the recurrence's
-     * rounding drift over 4096 steps is ~1e-13). */
-    const double cd = cos(2 * M_PI / (double)n_rays), sd = sin(2 * M_PI / (double)n_rays);
-    double ct = 1, st = 0;
+    ray_iter_t it;
+    ray_iter_start(&it, n_rays);
     for (size_t i = 0; i < n_rays; i++) {
         float *v = ws + i * EDGE_MAX_SAMPLES;
+        double cti, sti;
+        ray_iter_next(&it, &cti, &sti);
         ray_t r;
-        ray_at(&r, centre, a, b, cphi, sphi, ct, st);
-        const double ct1 = ct * cd - st * sd;
-        st = st * cd + ct * sd;
-        ct = ct1;
+        ray_at(&r, centre, a, b, cphi, sphi, cti, sti);
         if (!profile(v, ns, image, &r, -w_in, sign) || contaminated(v, ns, k_edge)) {
             v[0] = NAN;
             continue;
@@ -352,14 +373,11 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
      * workspace slot is reused for the strip's sums. */
     const double strip = refine ? 3.0 : 0.0;
     double k_num = 0, k_den = 0;
-    ct = 1;
-    st = 0;
+    ray_iter_start(&it, n_rays);
     for (size_t i = 0; i < n_rays; i++) {
         float *v = ws + i * EDGE_MAX_SAMPLES;
-        const double cti = ct, sti = st;
-        const double ct1 = ct * cd - st * sd;
-        st = st * cd + ct * sd;
-        ct = ct1;
+        double cti, sti;
+        ray_iter_next(&it, &cti, &sti);
         if (isnan(v[0]))
             continue;
         ray_t r;
@@ -445,14 +463,11 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
     }
     const double w_mean = w_n ? w_sum / (double)w_n : 1.0;
     size_t n = 0;
-    ct = 1;
-    st = 0;
+    ray_iter_start(&it, n_rays);
     for (size_t i = 0; i < n_rays; i++) {
         const float *v = ws + i * EDGE_MAX_SAMPLES;
-        const double cti = ct, sti = st;
-        const double ct1 = ct * cd - st * sd;
-        st = st * cd + ct * sd;
-        ct = ct1;
+        double cti, sti;
+        ray_iter_next(&it, &cti, &sti);
         if (isnan(v[0]))
             continue;
         ray_t r;

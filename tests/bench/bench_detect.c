@@ -531,6 +531,10 @@ int main(int argc, char **argv)
         {"agrid 11x4", "agrid:11x4:20:6", 1280, 960, 1100, 0, 5, 30, 70, nf},
         {"agrid 11x4 distorted", "agrid:11x4:20:6", 1280, 960, 900, 1, 5, 30, 60, nf},
         {"cumcm2008 distorted", "cumcm2008", 1024, 768, 1000, 1, 5, 60, 60, nf},
+        /* Close range: the radius bins from 30 px up, which the sets above rarely reach with the
+         * whole target in view. */
+        {"cumcm2008 close", "cumcm2008", 1280, 960, 1100, 0, 30, 60, 70, nf},
+        {"cumcm2008 close distorted", "cumcm2008", 1280, 960, 900, 1, 30, 60, 60, nf},
     };
     printf("bench_detect: %s identification, %d frames per set\n",
            truth_match ? "truth-matched" : "rigcal_identify", nf);

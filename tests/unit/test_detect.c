@@ -146,6 +146,18 @@ static rigcal_status_t truth_identify(void *user, int32_t *blob_of_circle, size_
     return result->n_identified ? RIGCAL_STATUS_OK : RIGCAL_STATUS_NOTFOUND;
 }
 
+/* A detector for the scene's target whose identification is the renderer's truth. */
+static rigcal_detector_t *truth_detector(scene_t *s)
+{
+    rigcal_detect_params_t p;
+    rigcal_detect_params_init(&p);
+    p.identify_fn = truth_identify;
+    p.identify_user = s;
+    rigcal_detector_t *det = NULL;
+    assert_int_equal(rigcal_detector_create(&det, s->target, &p), RIGCAL_STATUS_OK);
+    return det;
+}
+
 static const rigcal_render_truth_point_t *truth_of(const scene_t *s, int32_t id)
 {
     for (size_t k = 0; k < s->n; k++)
@@ -511,12 +523,7 @@ static void test_detect_true_centre_tilted_view(void **state)
     scene_t s;
     scene_render(&s, "cumcm2008", 1024, 768, 1577, 55, 0.4, 0.05, -0.03, 1577 * 12 / 45.0, 1.0, 1.0,
                  3);
-    rigcal_detect_params_t p;
-    rigcal_detect_params_init(&p);
-    p.identify_fn = truth_identify;
-    p.identify_user = &s;
-    rigcal_detector_t *det;
-    assert_int_equal(rigcal_detector_create(&det, s.target, &p), RIGCAL_STATUS_OK);
+    rigcal_detector_t *det = truth_detector(&s);
     rigcal_detect_point_t pts[8];
     rigcal_detect_result_t res;
     rigcal_detect_stats_t st;
@@ -558,12 +565,7 @@ static void grid_centre_error(double *rms, double mean[2], double r_px, double t
         scene_t s;
         scene_render_with(&s, "agrid:11x4:20:6", 1280, 960, 1100, tilt_deg, 0.7 + 1.9 * v, 0.03 * v,
                           -0.02 * v, 1100 * 6 / r_px, &rp);
-        rigcal_detect_params_t p;
-        rigcal_detect_params_init(&p);
-        p.identify_fn = truth_identify;
-        p.identify_user = &s;
-        rigcal_detector_t *det;
-        assert_int_equal(rigcal_detector_create(&det, s.target, &p), RIGCAL_STATUS_OK);
+        rigcal_detector_t *det = truth_detector(&s);
         rigcal_detect_point_t pts[44];
         rigcal_detect_result_t res;
         assert_int_equal(rigcal_detect(pts, 44, &res, det, &s.image, NULL, NULL), RIGCAL_STATUS_OK);
