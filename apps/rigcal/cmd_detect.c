@@ -30,11 +30,15 @@ static const char help[] =
     "                   distortion_coefficients, image_width/height): conics are fitted and\n"
     "                   corrected in undistorted coordinates, centres re-distorted\n"
     "  --json           one JSON object per image per line: {\"image\", \"width\", \"height\",\n"
-    "                   \"found\", \"outcome\", \"reason\", \"homography\", \"points\": [{\"id\",\n"
+    "                   \"found\", \"outcome\", \"reason\", \"orientation_by_convention\",\n"
+    "                   \"symmetry_order\", \"homography\", \"points\": [{\"id\",\n"
     "                   \"target\": [x, y], \"centre\": [u, v], \"ellipse\": [u, v],\n"
     "                   \"residual\", \"cov\": [uu, uv, vv], \"axes\": [a, b], \"angle\"}]}\n"
     "                   (\"homography\" maps target mm to pixels, or to undistorted normalised\n"
-    "                   coordinates with --camera; null when fewer than 4 circles were found)\n"
+    "                   coordinates with --camera; null when fewer than 4 circles were found;\n"
+    "                   \"orientation_by_convention\" true: a symmetric target's ids chosen by\n"
+    "                   the convention of detect.h, defined up to its \"symmetry_order\"-fold\n"
+    "                   symmetry)\n"
     "  --light          light circles on a dark plate (default: as the target says)\n"
     "  -v, --verbose    log the detector's stage counts to stderr\n"
     "  -h, --help       this text\n"
@@ -89,6 +93,8 @@ static int print_json(const char *path, const rigcal_image_t *im, const rigcal_d
     cJSON_AddBoolToObject(o, "found", res->outcome == RIGCAL_DETECT_FOUND);
     cJSON_AddStringToObject(o, "outcome", outcome_name(res->outcome));
     cJSON_AddStringToObject(o, "reason", res->reason);
+    cJSON_AddBoolToObject(o, "orientation_by_convention", res->orientation_by_convention != 0);
+    cJSON_AddNumberToObject(o, "symmetry_order", res->symmetry_order);
     if (res->homography[8] != 0)
         cJSON_AddItemToObject(o, "homography", cJSON_CreateDoubleArray(res->homography, 9));
     else
@@ -127,6 +133,9 @@ static void print_table(const char *path, const rigcal_image_t *im,
     printf("%s: %dx%d, %s (%zu of %zu circles)%s%s\n", path, im->width, im->height,
            outcome_name(res->outcome), res->n_needed, res->n_circles, res->reason[0] ? ": " : "",
            res->reason);
+    if (res->orientation_by_convention)
+        printf("  orientation by convention: ids defined up to the target's %d-fold symmetry\n",
+               res->symmetry_order);
     if (!res->n_points)
         return;
     printf("  %-4s %4s  %12s %12s  %12s %12s  %9s %9s\n", "name", "id", "u", "v", "ellipse u",

@@ -76,6 +76,7 @@ struct rigcal_detector {
     int32_t *which;
     size_t circles_cap;
     int32_t gw, gh; /* tile grid of the last threshold */
+    rigcal_identify_workspace_t *identify_ws;
 };
 
 static double now_ms(void)
@@ -118,6 +119,7 @@ void rigcal_detect_params_init(rigcal_detect_params_t *p)
     p->min_axis_ratio = 0.2;
     p->min_fill = 0.85;
     p->max_residual_px = 0.3;
+    p->max_residual_rel = 0.015;
     p->border_margin_px = 2;
     p->max_blobs = 4096;
     p->centre_tolerance_px = 1e-6;
@@ -132,7 +134,8 @@ static int params_ok(const rigcal_detect_params_t *p)
            p->min_contrast >= 0 && p->min_radius_px > 0 && p->max_radius_px >= p->min_radius_px &&
            isfinite(p->max_radius_px) && p->min_axis_ratio > 0 && p->min_axis_ratio <= 1 &&
            p->min_fill > 0 && p->min_fill <= 1 && p->max_residual_px > 0 &&
-           isfinite(p->max_residual_px) && p->border_margin_px >= 0 &&
+           isfinite(p->max_residual_px) && p->max_residual_rel >= 0 &&
+           isfinite(p->max_residual_rel) && p->border_margin_px >= 0 &&
            isfinite(p->border_margin_px) && p->max_blobs > 0 && p->centre_tolerance_px >= 0 &&
            isfinite(p->centre_tolerance_px) && p->centre_max_iterations >= 0;
 }
@@ -174,7 +177,7 @@ rigcal_status_t rigcal_detector_create(rigcal_detector_t **out, const rigcal_tar
     d->targets = malloc(2 * n_circles * sizeof *d->targets);
     d->conics = malloc(6 * n_circles * sizeof *d->conics);
     if (!d->blob_of_circle || !d->which || !d->centres || !d->ncentres || !d->targets ||
-        !d->conics) {
+        !d->conics || rigcal_identify_workspace_create(&d->identify_ws) != RIGCAL_STATUS_OK) {
         rigcal_detector_destroy(d);
         return RIGCAL_STATUS_NOMEM;
     }
@@ -186,6 +189,7 @@ void rigcal_detector_destroy(rigcal_detector_t *d)
 {
     if (!d)
         return;
+    rigcal_identify_workspace_destroy(d->identify_ws);
     free(d->tmin);
     free(d->tmax);
     free(d->thr);
@@ -816,10 +820,12 @@ static void moment_ellipse(double axes[2], double *angle, const double m[3])
     *angle = 0.5 * atan2(2 * m[1], df);
 }
 
-/* Edges + conic fit of one ellipse-like boundary; 1 if it is a good ellipse. */
+/* Edges + conic fit of one ellipse-like boundary; 1 if it is a good ellipse. The residual limit
+ * relative to size uses `r_rel` px (0: the fitted ellipse's own radius; a ring's hole passes its
+ * outline's, as the print's texture is that of the whole disc). */
 static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, const rigcal_image_t *im,
                         const double centre[2], const double axes[2], double angle,
-                        int32_t dark_inside)
+                        int32_t dark_inside, double r_rel)
 {
     size_t n = 0;
     double contrast = 0;
@@ -844,7 +850,8 @@ static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, const rigcal_
     blob->contrast = dark_inside ? contrast : -contrast;
     if (10 * (size_t)blob->n_edges < 7 * edge_ray_count(blob->axes, MAX_EDGE_POINTS))
         return 0;
-    if (!(blob->residual_px <= d->params.max_residual_px))
+    const double r_fit = r_rel > 0 ? r_rel : sqrt(blob->axes[0] * blob->axes[1]);
+    if (!(blob->residual_px <= fmax(d->params.max_residual_px, d->params.max_residual_rel * r_fit)))
         return 0;
     /* The fitted ellipse must be the blob's, not something the rays wandered to. */
     const double ra = blob->axes[0] / axes[0], rb = blob->axes[1] / axes[1];
@@ -904,7 +911,7 @@ static rigcal_status_t make_blobs(rigcal_detector_t *d, const rigcal_image_t *im
             return RIGCAL_STATUS_NOMEM;
         rigcal_blob_t *b = &d->blobs[d->n_blobs];
         memset(b, 0, sizeof *b);
-        if (!fit_boundary(d, b, im, c->centroid, axes, angle, !d->light)) {
+        if (!fit_boundary(d, b, im, c->centroid, axes, angle, !d->light, 0)) {
             fc->rejected_fit++;
             continue;
         }
@@ -915,8 +922,8 @@ static rigcal_status_t make_blobs(rigcal_detector_t *d, const rigcal_image_t *im
             moment_ellipse(haxes, &hangle, c->hole_moments);
             rigcal_blob_t inner;
             memset(&inner, 0, sizeof inner);
-            if (haxes[1] >= 2 &&
-                fit_boundary(d, &inner, im, c->hole_centroid, haxes, hangle, d->light)) {
+            if (haxes[1] >= 2 && fit_boundary(d, &inner, im, c->hole_centroid, haxes, hangle,
+                                              d->light, sqrt(b->axes[0] * b->axes[1]))) {
                 const double dc =
                     hypot(inner.ellipse[0] - b->ellipse[0], inner.ellipse[1] - b->ellipse[1]);
                 if (dc < 0.1 * b->axes[1] + 0.5) {
@@ -1043,8 +1050,8 @@ rigcal_status_t rigcal_detect(rigcal_detect_point_t *points, size_t capacity,
     } else {
         st = p->identify_fn ? p->identify_fn(p->identify_user, d->blob_of_circle, n_circles, &ir,
                                              d->blobs, d->n_blobs, d->target, &p->identify)
-                            : rigcal_identify(d->blob_of_circle, n_circles, &ir, d->blobs,
-                                              d->n_blobs, d->target, &p->identify);
+                            : rigcal_identify_ws(d->identify_ws, d->blob_of_circle, n_circles, &ir,
+                                                 d->blobs, d->n_blobs, d->target, &p->identify);
         if (st != RIGCAL_STATUS_OK && st != RIGCAL_STATUS_NOTFOUND) {
             rigcal_log(&p->log, RIGCAL_LOG_ERROR, "detect: identification failed: %s",
                        rigcal_strerror(st));
@@ -1145,6 +1152,8 @@ rigcal_status_t rigcal_detect(rigcal_detect_point_t *points, size_t capacity,
     S->centre_ms = t5 - t4;
 
     result->n_needed = m;
+    result->orientation_by_convention = m > 0 && ir.orientation_by_convention;
+    result->symmetry_order = m == 0 ? 0 : ir.orientation_by_convention ? ir.symmetry_order : 1;
     result->outcome = m == 0           ? RIGCAL_DETECT_NOT_FOUND
                       : m == n_circles ? RIGCAL_DETECT_FOUND
                                        : RIGCAL_DETECT_PARTIAL;

@@ -17,6 +17,11 @@
 #define SIZE_TOL 0.18
 #define ANISO_TOL 1.30
 #define RING_RATIO_TOL 0.12
+/* Printed dots may image smaller or larger than their nominal size relative to the pitch (ink
+ * spread, the threshold's mid level, blur): on targets whose dots have one size (rings apart), a
+ * lattice patch measures its own scale from its seed, within these bounds. */
+#define INK_MIN 0.75
+#define INK_MAX 1.33
 #define MAX_CLASSES 8
 #define MIN_LATTICE_PATCH 6
 #define MIN_AXIS_RATIO 0.12 /* blobs thinner than this (minor / major) are ignored */
@@ -30,6 +35,139 @@
 /* Most blobs one neighbourhood query may return; beyond it the neighbourhood is refused (when a
  * unique match is needed) or truncated (when it only proposes candidates). */
 #define QUERY_CAP 256
+
+/* ---- Working memory -------------------------------------------------------------------------
+ * Every buffer of one call comes from the workspace: a list of chunks used as a stack (a mark
+ * and a release around scratch of loops). A call that needed more than the first chunk leaves
+ * several; the next call replaces them by one chunk of their total size first, so once calls of
+ * a similar scene have run, a call allocates nothing. */
+
+typedef struct ichunk {
+    struct ichunk *next;
+    size_t cap, used; /* bytes of data after the header */
+} ichunk_t;
+
+#define CHUNK_ALIGN 16
+#define CHUNK_HEADER ((sizeof(ichunk_t) + CHUNK_ALIGN - 1) / CHUNK_ALIGN * CHUNK_ALIGN)
+#define CHUNK_MIN 65536
+
+struct rigcal_identify_workspace {
+    ichunk_t *head, *cur;
+};
+
+typedef struct {
+    ichunk_t *chunk;
+    size_t used;
+} imark_t;
+
+static void ws_free_chunks(rigcal_identify_workspace_t *ws)
+{
+    for (ichunk_t *c = ws->head, *n; c; c = n) {
+        n = c->next;
+        free(c);
+    }
+    ws->head = ws->cur = NULL;
+}
+
+static ichunk_t *chunk_new(size_t cap)
+{
+    if (cap > SIZE_MAX - CHUNK_HEADER)
+        return NULL;
+    ichunk_t *c = malloc(CHUNK_HEADER + cap);
+    if (c) {
+        c->next = NULL;
+        c->cap = cap;
+        c->used = 0;
+    }
+    return c;
+}
+
+/* Starts a call: one chunk holding everything the last call used, nothing in use. */
+static void ws_begin(rigcal_identify_workspace_t *ws)
+{
+    if (ws->head && ws->head->next) {
+        size_t total = 0;
+        for (ichunk_t *c = ws->head; c; c = c->next)
+            total = total > SIZE_MAX - c->cap ? SIZE_MAX : total + c->cap;
+        ws_free_chunks(ws);
+        ws->head = chunk_new(total); /* NULL: the call allocates as it goes */
+    }
+    ws->cur = ws->head;
+    if (ws->head)
+        ws->head->used = 0;
+}
+
+/* `size` bytes aligned to CHUNK_ALIGN, valid until released or the call ends; NULL when out of
+ * memory. */
+static void *ws_alloc(rigcal_identify_workspace_t *ws, size_t size)
+{
+    if (size > SIZE_MAX - 2 * CHUNK_ALIGN)
+        return NULL;
+    size = (size + CHUNK_ALIGN - 1) / CHUNK_ALIGN * CHUNK_ALIGN;
+    ichunk_t *c = ws->cur;
+    if (c && c->cap - c->used >= size) {
+        void *p = (unsigned char *)c + CHUNK_HEADER + c->used;
+        c->used += size;
+        return p;
+    }
+    /* the next chunk when it is large enough (left from before a release), else a new one */
+    ichunk_t *n = c ? c->next : ws->head;
+    if (!n || n->cap < size) {
+        size_t cap = c && c->cap > SIZE_MAX / 4 ? SIZE_MAX / 2 : c ? 2 * c->cap : CHUNK_MIN;
+        ichunk_t *m = chunk_new(cap > size ? cap : size);
+        if (!m)
+            return NULL;
+        m->next = n;
+        if (c)
+            c->next = m;
+        else
+            ws->head = m;
+        n = m;
+    }
+    n->used = 0;
+    ws->cur = n;
+    return ws_alloc(ws, size);
+}
+
+static void *ws_calloc(rigcal_identify_workspace_t *ws, size_t count, size_t size)
+{
+    if (size && count > SIZE_MAX / size)
+        return NULL;
+    void *p = ws_alloc(ws, count * size);
+    if (p)
+        memset(p, 0, count * size);
+    return p;
+}
+
+static imark_t ws_mark(const rigcal_identify_workspace_t *ws)
+{
+    imark_t m = {ws->cur, ws->cur ? ws->cur->used : 0};
+    return m;
+}
+
+/* Frees everything allocated since `m` (keeping the chunks for reuse). */
+static void ws_release(rigcal_identify_workspace_t *ws, imark_t m)
+{
+    ws->cur = m.chunk ? m.chunk : ws->head;
+    if (ws->cur)
+        ws->cur->used = m.chunk ? m.used : 0;
+}
+
+rigcal_status_t rigcal_identify_workspace_create(rigcal_identify_workspace_t **out)
+{
+    if (!out)
+        return RIGCAL_STATUS_INVAL;
+    *out = calloc(1, sizeof **out);
+    return *out ? RIGCAL_STATUS_OK : RIGCAL_STATUS_NOMEM;
+}
+
+void rigcal_identify_workspace_destroy(rigcal_identify_workspace_t *ws)
+{
+    if (!ws)
+        return;
+    ws_free_chunks(ws);
+    free(ws);
+}
 
 /* ---- Blobs and circle classes ------------------------------------------------------------ */
 
@@ -56,7 +194,12 @@ typedef struct {
     rigcal_target_info_t info;
     double max_err;
     int convention; /* params->symmetric_convention */
+    int continues;  /* info.lattice_continues: regular blobs off the target are the plate's */
+    int one_size;   /* no two dot classes differ in radius: a patch may measure its ink scale */
+    /* per class: a ring that, its hole lost (blur, size), images like a regular dot */
+    int hides_as_regular[MAX_CLASSES];
     const rigcal_log_t *log;
+    rigcal_identify_workspace_t *ws;
     const iblob_t *b;
     size_t nb;
     int sign; /* required sign of det d(image)/d(target) for a mirror-free view */
@@ -139,6 +282,14 @@ static int build_classes(ictx_t *x)
             best = q;
     x->reg_cls = best;
     x->r_reg = x->cls[best].radius;
+    x->one_size = 1;
+    for (int a = 0; a < x->ncls; a++) {
+        if (!x->cls[a].ring && fabs(x->cls[a].radius / x->r_reg - 1.0) > 0.02)
+            x->one_size = 0;
+        /* twice the size tolerance: the patch's ink scale is itself measured */
+        x->hides_as_regular[a] = x->cls[a].ring && !x->cls[x->reg_cls].ring &&
+                                 fabs(x->cls[a].radius / x->r_reg - 1.0) < 2.0 * SIZE_TOL;
+    }
     /* classes the blob tests cannot tell apart */
     for (int a = 0; a < x->ncls; a++)
         for (int b = a + 1; b < x->ncls; b++) {
@@ -151,9 +302,9 @@ static int build_classes(ictx_t *x)
     return 0;
 }
 
-/* The class of blob `bi` given the predicted image shape `e_reg` of a regular circle there, or -1
- * when it matches none or more than one. */
-static int blob_class(const ictx_t *x, size_t bi, const double e_reg[3])
+/* The class of blob `bi` given the predicted image shape `e_reg` of a regular circle there and
+ * the patch's ink scale, or -1 when it matches none or more than one. */
+static int blob_class(const ictx_t *x, size_t bi, const double e_reg[3], double ink)
 {
     const iblob_t *b = &x->b[bi];
     double size, aniso;
@@ -166,7 +317,7 @@ static int blob_class(const ictx_t *x, size_t bi, const double e_reg[3])
             continue;
         if (c->ring && fabs(b->inner - c->inner_ratio) > RING_RATIO_TOL)
             continue;
-        if (fabs(size / (c->radius / x->r_reg) - 1.0) > SIZE_TOL)
+        if (fabs(size / (ink * c->radius / x->r_reg) - 1.0) > SIZE_TOL)
             continue;
         if (found >= 0)
             return -1;
@@ -203,8 +354,8 @@ static int grid_build(ictx_t *x)
     x->gw = (int)(w / cell) + 1;
     x->gh = (int)(h / cell) + 1;
     size_t ncell = (size_t)x->gw * (size_t)x->gh;
-    x->gstart = calloc(ncell + 1, sizeof *x->gstart);
-    x->gitems = malloc((n > 0 ? n : 1) * sizeof *x->gitems);
+    x->gstart = ws_calloc(x->ws, ncell + 1, sizeof *x->gstart);
+    x->gitems = ws_alloc(x->ws, (n > 0 ? n : 1) * sizeof *x->gitems);
     if (!x->gstart || !x->gitems)
         return -1;
     for (size_t k = 0; k < x->nb; k++) {
@@ -215,7 +366,8 @@ static int grid_build(ictx_t *x)
     }
     for (size_t c = 0; c < ncell; c++)
         x->gstart[c + 1] += x->gstart[c];
-    size_t *fill = calloc(ncell, sizeof *fill);
+    imark_t mark = ws_mark(x->ws);
+    size_t *fill = ws_calloc(x->ws, ncell, sizeof *fill);
     if (!fill)
         return -1;
     for (size_t k = 0; k < x->nb; k++) {
@@ -225,7 +377,7 @@ static int grid_build(ictx_t *x)
         size_t c = (size_t)gy * (size_t)x->gw + (size_t)gx;
         x->gitems[x->gstart[c] + fill[c]++] = k;
     }
-    free(fill);
+    ws_release(x->ws, mark);
     return 0;
 }
 
@@ -361,7 +513,7 @@ static int lattice_build(ilat_t *L, const ictx_t *x)
     L->nh = nmax - nmin + 1;
     if ((double)L->mw * (double)L->nh > 4.0e6)
         return -1;
-    L->map = malloc((size_t)L->mw * (size_t)L->nh * sizeof *L->map);
+    L->map = ws_alloc(x->ws, (size_t)L->mw * (size_t)L->nh * sizeof *L->map);
     if (!L->map)
         return -2;
     for (size_t q = 0; q < (size_t)L->mw * (size_t)L->nh; q++)
@@ -427,6 +579,7 @@ typedef struct {
 
 typedef struct {
     int side;
+    double ink;    /* blob size / nominal size for this patch (1 unless x->one_size) */
     icell_t *cell; /* side x side */
     int *li, *lj;  /* labelled cells in order */
     size_t nl, cap;
@@ -528,7 +681,7 @@ static void lat_shape(double e[3], double *spacing, const double jac[4], const i
 /* The unique unclaimed blob matching a circle image predicted at `pred` with regular shape `e`
  * within `tol` px; its class in *cls. -1 when none or several. */
 static int32_t match_at(int *cls, const ictx_t *x, const uint8_t *claimed, const double pred[2],
-                        const double e[3], double tol)
+                        const double e[3], double ink, double tol)
 {
     size_t idx[QUERY_CAP];
     size_t n = grid_query(x, pred, tol, idx, QUERY_CAP);
@@ -538,7 +691,7 @@ static int32_t match_at(int *cls, const ictx_t *x, const uint8_t *claimed, const
     for (size_t q = 0; q < n; q++) {
         if (claimed[idx[q]])
             continue;
-        int c = blob_class(x, idx[q], e);
+        int c = blob_class(x, idx[q], e, ink);
         if (c < 0)
             continue;
         if (found >= 0)
@@ -616,7 +769,7 @@ static void patch_grow(ipatch_t *P, const ilat_t *L, const ictx_t *x, uint8_t *c
         if (!(sp > 0.0))
             continue;
         int cls = -1;
-        int32_t bi = match_at(&cls, x, claimed, pred, e, x->max_err * sp);
+        int32_t bi = match_at(&cls, x, claimed, pred, e, P->ink, x->max_err * sp);
         if (bi >= 0)
             patch_label(P, L, claimed, i, j, bi, cls);
     }
@@ -649,7 +802,8 @@ static void patch_regrow(ipatch_t *P, const ilat_t *L, const ictx_t *x, uint8_t 
  * that fail (all checks see the same labels). Returns 0, or -1 out of memory. */
 static int patch_verify(ipatch_t *P, const ilat_t *L, const ictx_t *x, uint8_t *claimed)
 {
-    uint8_t *bad = calloc(P->nl + 1, 1);
+    imark_t mark = ws_mark(x->ws);
+    uint8_t *bad = ws_calloc(x->ws, P->nl + 1, 1);
     if (!bad)
         return -1;
     for (size_t k = 0; k < P->nl; k++) {
@@ -664,7 +818,7 @@ static int patch_verify(ipatch_t *P, const ilat_t *L, const ictx_t *x, uint8_t *
             double rp = sqrt(sqrt(fmax(0.0, e[0] * e[2] - e[1] * e[1])));
             double tol = fmin(x->max_err * sp, fmax(FINAL_TOL_PX, 2.0 * FINAL_TOL * rp));
             good = ig_len(b->c[0] - pred[0], b->c[1] - pred[1]) <= tol &&
-                   blob_class(x, (size_t)c->blob, e) == c->cls;
+                   blob_class(x, (size_t)c->blob, e, P->ink) == c->cls;
         }
         bad[k] = (uint8_t)!good;
     }
@@ -682,7 +836,7 @@ static int patch_verify(ipatch_t *P, const ilat_t *L, const ictx_t *x, uint8_t *
         }
     }
     P->nl = keep;
-    free(bad);
+    ws_release(x->ws, mark);
     return 0;
 }
 
@@ -745,9 +899,26 @@ static int seed_try(ipatch_t *P, const ilat_t *L, const ictx_t *x, uint8_t *clai
             double jac[4] = {d[a][0], d[c][0], d[a][1], d[c][1]};
             double e[3], sp;
             lat_shape(e, &sp, jac, L, x->r_reg);
-            if (blob_class(x, i, e) != x->reg_cls || blob_class(x, cand[a], e) != x->reg_cls ||
-                blob_class(x, cand[c], e) != x->reg_cls)
+            double ink = 1.0;
+            if (x->one_size) {
+                /* the seed's own scale: the geometric mean of its three sizes */
+                double s3 = 1.0;
+                const size_t tri[3] = {i, cand[a], cand[c]};
+                for (int k = 0; k < 3; k++) {
+                    double sz, an;
+                    if (ig_shape_compare(&sz, &an, e, x->b[tri[k]].e))
+                        sz = 0.0;
+                    s3 *= sz;
+                }
+                ink = cbrt(s3);
+                if (!(ink >= INK_MIN && ink <= INK_MAX))
+                    continue;
+            }
+            if (blob_class(x, i, e, ink) != x->reg_cls ||
+                blob_class(x, cand[a], e, ink) != x->reg_cls ||
+                blob_class(x, cand[c], e, ink) != x->reg_cls)
                 continue;
+            P->ink = ink;
             patch_label(P, L, claimed, 0, 0, (int32_t)i, x->reg_cls);
             patch_label(P, L, claimed, 1, 0, (int32_t)cand[a], x->reg_cls);
             patch_label(P, L, claimed, 0, 1, (int32_t)cand[c], x->reg_cls);
@@ -766,17 +937,37 @@ typedef struct {
     size_t nvalid; /* placements without a class conflict */
     size_t nbest;  /* ... with the fewest cells off the target */
     size_t nnear;  /* ... with one more cell off the target than the best */
+    int unmarked;  /* x->continues and no marker in the patch: not placed */
     iplace_t best;
     iplace_t all[MAX_ROTS]; /* the first MAX_ROTS of the nbest best ones, in search order */
 } iplacement_t;
 
-/* Rates every placement (proper lattice rotation + translation) of the patch on the target. A
- * cell on a circle of another class rules a placement out; a cell off the target (a clutter blob
- * on the lattice's continuation, or a second target's circle) only counts against it. */
+/* Rates every placement (proper lattice rotation + translation) of the patch on the target by its
+ * count of cells that need an explanation other than "this blob is that circle" ("soft" cells):
+ *  - a regular blob on the site of a ring marker that, its hole lost to blur or size, would image
+ *    like a regular dot (x->hides_as_regular): this only counts against the placement;
+ *  - a cell off the target: a clutter blob on the lattice's continuation, or a second target's
+ *    circle. When the target's lattice continues beyond it (x->continues), a regular cell off the
+ *    target is one of the plate's own dots and counts nothing, while a marker cell there rules the
+ *    placement out; a patch without any marker has then no placement at all (nothing in view
+ *    could fix its position).
+ * Any other class mismatch (a marker blob on a regular site or on another marker's) rules a
+ * placement out. */
 static void patch_place(iplacement_t *out, const ipatch_t *P, const ilat_t *L, const ictx_t *x,
                         const int *order)
 {
     memset(out, 0, sizeof *out);
+    if (x->continues) {
+        int marked = 0;
+        for (size_t k = 0; k < P->nl && !marked; k++)
+            marked =
+                P->cell[(size_t)(P->lj[k] + L->ext) * (size_t)P->side + (size_t)(P->li[k] + L->ext)]
+                    .cls != x->reg_cls;
+        if (!marked) {
+            out->unmarked = 1;
+            return;
+        }
+    }
     size_t best = SIZE_MAX;
     for (int r = 0; r < L->nrot; r++) {
         const int *R = L->rot[r];
@@ -792,9 +983,15 @@ static void patch_place(iplacement_t *out, const ipatch_t *P, const ilat_t *L, c
             if (k == 0 || n > qn1)
                 qn1 = n;
         }
-        for (int tn = L->n0 - qn0 - 2; tn <= L->n0 + L->nh + 1 - qn1; tn++)
-            for (int tm = L->m0 - qm0 - 2; tm <= L->m0 + L->mw + 1 - qm1; tm++) {
-                size_t soft = 0, limit = best == SIZE_MAX ? P->nl / 4 + 2 : best + 1;
+        /* translations keeping the patch on the target up to two cells (a continued lattice:
+         * any overlap) */
+        const int tn0 = x->continues ? L->n0 - qn1 : L->n0 - qn0 - 2;
+        const int tn1 = x->continues ? L->n0 + L->nh - 1 - qn0 : L->n0 + L->nh + 1 - qn1;
+        const int tm0 = x->continues ? L->m0 - qm1 : L->m0 - qm0 - 2;
+        const int tm1 = x->continues ? L->m0 + L->mw - 1 - qm0 : L->m0 + L->mw + 1 - qm1;
+        for (int tn = tn0; tn <= tn1; tn++)
+            for (int tm = tm0; tm <= tm1; tm++) {
+                size_t soft = 0, on = 0, limit = best == SIZE_MAX ? P->nl / 4 + 2 : best + 1;
                 int ok = 1;
                 for (size_t q = 0; q < P->nl && ok; q++) {
                     size_t k = (size_t)order[q];
@@ -803,12 +1000,16 @@ static void patch_place(iplacement_t *out, const ipatch_t *P, const ilat_t *L, c
                     int ci = lat_circle(L, m, n);
                     const icell_t *c = &P->cell[(size_t)(P->lj[k] + L->ext) * (size_t)P->side +
                                                 (size_t)(P->li[k] + L->ext)];
-                    if (ci < 0)
+                    if (ci < 0 && x->continues)
+                        ok = c->cls == x->reg_cls;
+                    else if (ci < 0 || (x->circle_cls[ci] != c->cls && c->cls == x->reg_cls &&
+                                        x->hides_as_regular[x->circle_cls[ci]]))
                         ok = ++soft <= limit;
                     else
                         ok = x->circle_cls[ci] == c->cls;
+                    on += ci >= 0;
                 }
-                if (!ok || soft * 2 > P->nl)
+                if (!ok || on == 0 || (!x->continues && soft * 2 > P->nl))
                     continue;
                 out->nvalid++;
                 iplace_t here = {r, tm, tn, soft};
@@ -838,8 +1039,9 @@ static int fit_result_homography(double h[9], const ictx_t *x, const int32_t *la
         n += label[k] >= 0;
     if (n < 4)
         return -1;
-    double(*src)[2] = malloc(n * sizeof *src);
-    double(*dst)[2] = malloc(n * sizeof *dst);
+    imark_t mark = ws_mark(x->ws);
+    double(*src)[2] = ws_alloc(x->ws, n * sizeof *src);
+    double(*dst)[2] = ws_alloc(x->ws, n * sizeof *dst);
     int rc = -1;
     if (src && dst) {
         n = 0;
@@ -855,8 +1057,7 @@ static int fit_result_homography(double h[9], const ictx_t *x, const int32_t *la
         if (rc)
             memset(h, 0, 9 * sizeof *h);
     }
-    free(src);
-    free(dst);
+    ws_release(x->ws, mark);
     return rc;
 }
 
@@ -887,7 +1088,7 @@ static int labels_consistent(const ictx_t *x, const int32_t *label, const double
 /* Distance from each circle to its nearest neighbour on the target, mm. */
 static int nearest_mm(double **out, const ictx_t *x)
 {
-    double *nn = malloc((x->nc + 1) * sizeof *nn);
+    double *nn = ws_alloc(x->ws, (x->nc + 1) * sizeof *nn);
     if (!nn)
         return -1;
     for (size_t i = 0; i < x->nc; i++) {
@@ -969,19 +1170,25 @@ static rigcal_status_t identify_lattice(int32_t *out, rigcal_identify_result_t *
     rigcal_status_t st = RIGCAL_STATUS_NOMEM;
     ipatch_t P;
     memset(&P, 0, sizeof P);
+    /* room for clutter on the lattice's continuation; for a plate that continues beyond the
+     * target, for all of it the view holds */
+    if (x->continues)
+        L->ext = 2 * (L->mw + L->nh) + 8;
     P.side = 2 * L->ext + 1;
-    P.cap = x->nc + x->nc / 4 + 16; /* room for clutter on the lattice's continuation */
+    P.cap = x->continues ? x->nb + 16 : x->nc + x->nc / 4 + 16;
     P.qcap = 4 * (size_t)MAX_OFFS * (x->nc + 4);
-    P.cell = malloc((size_t)P.side * (size_t)P.side * sizeof *P.cell);
-    P.li = malloc((P.cap + 1) * sizeof *P.li);
-    P.lj = malloc((P.cap + 1) * sizeof *P.lj);
-    P.qi = malloc(P.qcap * sizeof *P.qi);
-    P.qj = malloc(P.qcap * sizeof *P.qj);
-    uint8_t *claimed = calloc(x->nb + 1, 1);
-    int *order = malloc((P.cap + 1) * sizeof *order);
-    size_t *seeds = malloc((x->nb + 1) * sizeof *seeds);
-    int32_t *lab[2] = {malloc(x->nc * sizeof(int32_t)), malloc(x->nc * sizeof(int32_t))};
-    int32_t *symlab = malloc(x->nc * sizeof(int32_t)), *tmp = malloc(x->nc * sizeof(int32_t));
+    P.cell = ws_alloc(x->ws, (size_t)P.side * (size_t)P.side * sizeof *P.cell);
+    P.li = ws_alloc(x->ws, (P.cap + 1) * sizeof *P.li);
+    P.lj = ws_alloc(x->ws, (P.cap + 1) * sizeof *P.lj);
+    P.qi = ws_alloc(x->ws, P.qcap * sizeof *P.qi);
+    P.qj = ws_alloc(x->ws, P.qcap * sizeof *P.qj);
+    uint8_t *claimed = ws_calloc(x->ws, x->nb + 1, 1);
+    int *order = ws_alloc(x->ws, (P.cap + 1) * sizeof *order);
+    size_t *seeds = ws_alloc(x->ws, (x->nb + 1) * sizeof *seeds);
+    int32_t *lab[2] = {ws_alloc(x->ws, x->nc * sizeof(int32_t)),
+                       ws_alloc(x->ws, x->nc * sizeof(int32_t))};
+    int32_t *symlab = ws_alloc(x->ws, x->nc * sizeof(int32_t)),
+            *tmp = ws_alloc(x->ws, x->nc * sizeof(int32_t));
     double *nn = NULL;
     if (!P.cell || !P.li || !P.lj || !P.qi || !P.qj || !claimed || !order || !seeds || !lab[0] ||
         !lab[1] || !symlab || !tmp)
@@ -1034,8 +1241,8 @@ static rigcal_status_t identify_lattice(int32_t *out, rigcal_identify_result_t *
          * circles one to one, class for class, under each, and the rotation between any two is a
          * symmetry of the target's circle set with its kinds. Nothing one cell worse may compete
          * (clutter on the continuation would make that a question of position). */
-        int symmetric = x->convention && pl.nbest >= 2 && pl.nbest <= MAX_ROTS && pl.nnear == 0 &&
-                        pl.best.soft == 0 && P.nl == x->nc;
+        int symmetric = x->convention && !x->continues && pl.nbest >= 2 && pl.nbest <= MAX_ROTS &&
+                        pl.nnear == 0 && pl.best.soft == 0 && P.nl == x->nc;
         rigcal_log(x->log, RIGCAL_LOG_DEBUG,
                    "identify: lattice patch of %zu blobs: %zu placements, %zu best (%zu off the "
                    "target), %zu one worse%s",
@@ -1057,7 +1264,10 @@ static rigcal_status_t identify_lattice(int32_t *out, rigcal_identify_result_t *
         } else if (P.nl - pl.best.soft > best_other ||
                    (P.nl - pl.best.soft == best_other && pl.nvalid > 0 && best_other_kind < 0)) {
             best_other = pl.nvalid > 0 ? P.nl - pl.best.soft : P.nl;
-            best_other_kind = pl.nvalid == 0 ? -1 : pl.nbest == 1 && pl.nnear == 0 ? 1 : 0;
+            best_other_kind = pl.unmarked                      ? 3
+                              : pl.nvalid == 0                 ? -1
+                              : pl.nbest == 1 && pl.nnear == 0 ? 1
+                                                               : 0;
             best_nplace = pl.nbest + pl.nnear;
             best_soft = pl.best.soft;
         }
@@ -1128,7 +1338,12 @@ static rigcal_status_t identify_lattice(int32_t *out, rigcal_identify_result_t *
     int nmark = 0;
     for (size_t k = 0; k < x->nc; k++)
         nmark += x->circle_cls[k] != x->reg_cls;
-    if (best_other_kind == 0 && best_other == x->nc)
+    if (best_other_kind == 3)
+        snprintf(res->reason, sizeof res->reason,
+                 "not found: position ambiguous (a lattice of %zu circles without a visible "
+                 "marker, on a plate whose lattice continues beyond the target)",
+                 best_other);
+    else if (best_other_kind == 0 && best_other == x->nc && !x->continues)
         snprintf(res->reason, sizeof res->reason,
                  "not found: orientation ambiguous (grid has %d° symmetry and %s)",
                  (int)(360 / (best_nplace > 0 ? best_nplace : 1)),
@@ -1152,19 +1367,6 @@ static rigcal_status_t identify_lattice(int32_t *out, rigcal_identify_result_t *
         snprintf(res->reason, sizeof res->reason,
                  "not found: no lattice of the target's spacing among %zu blobs", x->nb);
 done:
-    free(P.cell);
-    free(P.li);
-    free(P.lj);
-    free(P.qi);
-    free(P.qj);
-    free(claimed);
-    free(order);
-    free(seeds);
-    free(lab[0]);
-    free(lab[1]);
-    free(symlab);
-    free(tmp);
-    free(nn);
     return st;
 }
 
@@ -1356,14 +1558,14 @@ static rigcal_status_t identify_points(int32_t *out, rigcal_identify_result_t *r
 
     rigcal_status_t st = RIGCAL_STATUS_NOMEM;
     double *nn = NULL;
-    int32_t *lab = malloc(nc * sizeof *lab);
-    int32_t *first = malloc(nc * sizeof *first);
+    int32_t *lab = ws_alloc(x->ws, nc * sizeof *lab);
+    int32_t *first = ws_alloc(x->ws, nc * sizeof *first);
     size_t *cand[4] = {NULL, NULL, NULL, NULL};
     size_t ncand[4] = {0, 0, 0, 0};
     if (!lab || !first || nearest_mm(&nn, x))
         goto done;
     for (int s = 0; s < 4; s++) {
-        cand[s] = malloc((x->nb + 1) * sizeof *cand[s]);
+        cand[s] = ws_alloc(x->ws, (x->nb + 1) * sizeof *cand[s]);
         if (!cand[s])
             goto done;
         for (size_t b = 0; b < x->nb; b++)
@@ -1551,11 +1753,6 @@ static rigcal_status_t identify_points(int32_t *out, rigcal_identify_result_t *r
         st = RIGCAL_STATUS_OK;
     }
 done:
-    free(nn);
-    free(lab);
-    free(first);
-    for (int s = 0; s < 4; s++)
-        free(cand[s]);
     return st;
 }
 
@@ -1574,6 +1771,16 @@ rigcal_status_t rigcal_identify(int32_t *blob_of_circle, size_t capacity,
                                 rigcal_identify_result_t *result, const rigcal_blob_t *blobs,
                                 size_t n_blobs, const rigcal_target_t *target,
                                 const rigcal_identify_params_t *params)
+{
+    return rigcal_identify_ws(NULL, blob_of_circle, capacity, result, blobs, n_blobs, target,
+                              params);
+}
+
+rigcal_status_t rigcal_identify_ws(rigcal_identify_workspace_t *workspace, int32_t *blob_of_circle,
+                                   size_t capacity, rigcal_identify_result_t *result,
+                                   const rigcal_blob_t *blobs, size_t n_blobs,
+                                   const rigcal_target_t *target,
+                                   const rigcal_identify_params_t *params)
 {
     if (!result)
         return RIGCAL_STATUS_INVAL;
@@ -1604,16 +1811,20 @@ rigcal_status_t rigcal_identify(int32_t *blob_of_circle, size_t capacity,
         blob_of_circle[k] = -1;
     x.max_err = params->max_prediction_error;
     x.convention = params->symmetric_convention != 0;
+    x.continues = x.info.lattice_continues != 0;
     x.log = &params->log;
     x.sign = x.info.front_z > 0 ? -1 : 1;
     x.nb = n_blobs;
 
+    rigcal_identify_workspace_t local = {NULL, NULL};
+    x.ws = workspace ? workspace : &local;
+    ws_begin(x.ws);
     rigcal_status_t st = RIGCAL_STATUS_NOMEM;
-    iblob_t *ib = malloc((n_blobs + 1) * sizeof *ib);
-    x.circle_cls = malloc(x.nc * sizeof *x.circle_cls);
+    iblob_t *ib = ws_alloc(x.ws, (n_blobs + 1) * sizeof *ib);
+    x.circle_cls = ws_alloc(x.ws, x.nc * sizeof *x.circle_cls);
     ilat_t L;
     memset(&L, 0, sizeof L);
-    L.mn = malloc(2 * x.nc * sizeof *L.mn);
+    L.mn = ws_alloc(x.ws, 2 * x.nc * sizeof *L.mn);
     if (!ib || !x.circle_cls || !L.mn)
         goto done;
     size_t nvalid = 0;
@@ -1665,11 +1876,6 @@ rigcal_status_t rigcal_identify(int32_t *blob_of_circle, size_t capacity,
 done:
     if (st == RIGCAL_STATUS_NOMEM)
         snprintf(result->reason, sizeof result->reason, "out of memory");
-    free(ib);
-    free(x.circle_cls);
-    free(L.mn);
-    free(L.map);
-    free(x.gstart);
-    free(x.gitems);
+    ws_free_chunks(&local);
     return st;
 }

@@ -858,7 +858,7 @@ rigcal_status_t rigcal_target_parse(rigcal_target_t **out, rigcal_target_error_t
     }
     struct parse_state ps = {0};
     double plate[4];
-    int have_plate = 0, plate_line = 0, name_line = 0, face_line = 0;
+    int have_plate = 0, plate_line = 0, name_line = 0, face_line = 0, continues_line = 0;
     int32_t front_z = -1;
     char name[MAX_NAME + 1] = "";
     char q[40];
@@ -1050,6 +1050,19 @@ rigcal_status_t rigcal_target_parse(rigcal_target_t **out, rigcal_target_error_t
             }
             front_z = token_is(&tok[1], "+z") ? 1 : -1;
             face_line = line;
+        } else if (token_is(d, "continues")) {
+            if (continues_line) {
+                set_error(error, line, "second continues line (first on line %d)", continues_line);
+                st = RIGCAL_STATUS_FORMAT;
+                break;
+            }
+            if (ntok > 1 || too_many) {
+                set_error(error, line, "trailing junk '%s'",
+                          quote(q, sizeof q, tok[1].s, tok[1].n));
+                st = RIGCAL_STATUS_FORMAT;
+                break;
+            }
+            continues_line = line;
         } else {
             set_error(error, line, "unknown directive '%s'", quote(q, sizeof q, d->s, d->n));
             st = RIGCAL_STATUS_FORMAT;
@@ -1067,6 +1080,7 @@ rigcal_status_t rigcal_target_parse(rigcal_target_t **out, rigcal_target_error_t
     rigcal_target_info_t info = {0};
     info.layout = RIGCAL_TARGET_CUSTOM;
     info.front_z = front_z;
+    info.lattice_continues = continues_line != 0;
     st = finish(out, error, ps.circles, ps.count, ps.lines, &info, have_plate ? plate : NULL, name,
                 1);
     free(ps.lines);

@@ -15,3 +15,11 @@ target_include_directories(bench_calib PRIVATE ${PROJECT_SOURCE_DIR}/tests/unit)
 target_link_libraries(bench_calib PRIVATE rigcal m)
 add_test(NAME bench_calib_smoke COMMAND bench_calib --quick)
 set_tests_properties(bench_calib_smoke PROPERTIES LABELS "bench" TIMEOUT 600)
+
+# Identification soak: random rendered scenes of every layout, mislabels against the truth.
+add_executable(soak_identify soak_identify.c)
+rigcal_target_defaults(soak_identify)
+target_include_directories(soak_identify PRIVATE ${PROJECT_SOURCE_DIR}/tests/unit)
+target_link_libraries(soak_identify PRIVATE rigcal rigcal_render m)
+add_test(NAME soak_identify_smoke COMMAND soak_identify --quick)
+set_tests_properties(soak_identify_smoke PROPERTIES LABELS "bench" TIMEOUT 600)

@@ -197,8 +197,8 @@ static rigcal_status_t truth_identify(void *user, int32_t *blob_of_circle, size_
     return result->n_identified ? RIGCAL_STATUS_OK : RIGCAL_STATUS_NOTFOUND;
 }
 
-/* rigcal_identify with the allocations it makes counted apart: identification is another
- * module's, the detector's own per-frame allocations are what the figure is about. */
+/* Identification with its allocations counted apart, from a workspace kept across frames
+ * (`user`, as the detector keeps its own): the split of the per-frame figure. */
 static size_t identify_allocs;
 static rigcal_status_t counting_identify(void *user, int32_t *blob_of_circle, size_t capacity,
                                          rigcal_identify_result_t *result,
@@ -206,10 +206,9 @@ static rigcal_status_t counting_identify(void *user, int32_t *blob_of_circle, si
                                          const rigcal_target_t *target,
                                          const rigcal_identify_params_t *params)
 {
-    (void)user;
     const size_t a0 = n_allocs;
     rigcal_status_t st =
-        rigcal_identify(blob_of_circle, capacity, result, blobs, n_blobs, target, params);
+        rigcal_identify_ws(user, blob_of_circle, capacity, result, blobs, n_blobs, target, params);
     identify_allocs += n_allocs - a0;
     return st;
 }
@@ -431,10 +430,14 @@ static int run_timing(const char *label, const char *spec, int32_t w, int32_t h,
     rigcal_image_t img;
     rigcal_image_alloc(&img, w, h, RIGCAL_IMAGE_GREY8);
     rigcal_detect_point_t *pts = calloc(n_circles, sizeof *pts);
-    rigcal_detector_t *det = NULL;
+    rigcal_detector_t *det = NULL, *det_own = NULL;
+    rigcal_identify_workspace_t *iws = NULL;
+    rigcal_identify_workspace_create(&iws);
     rigcal_detect_params_t dp;
     rigcal_detect_params_init(&dp);
+    rigcal_detector_create(&det_own, target, &dp); /* end to end: its own workspace */
     dp.identify_fn = counting_identify;
+    dp.identify_user = iws;
     rigcal_detector_create(&det, target, &dp);
     /* A few distinct frames (poses), each timed `reps` times. */
     enum { NPOSE = 5 };
@@ -442,7 +445,7 @@ static int run_timing(const char *label, const char *spec, int32_t w, int32_t h,
     double *stage[5];
     for (int i = 0; i < 5; i++)
         stage[i] = calloc((size_t)(NPOSE * reps), sizeof *stage[i]);
-    size_t nt = 0, found = 0, allocs = 0, id_allocs = 0, frames = 0;
+    size_t nt = 0, found = 0, allocs = 0, id_allocs = 0, frames = 0, own_allocs = 0;
     rigcal_detect_stats_t last = {0};
     long heap_delta = 0;
     for (int pz = 0; pz < NPOSE; pz++) {
@@ -485,20 +488,30 @@ static int run_timing(const char *label, const char *spec, int32_t w, int32_t h,
         allocs += (n_allocs - a0) - (identify_allocs - ia0);
         id_allocs += identify_allocs - ia0;
         heap_delta += (long)m1.uordblks - (long)m0.uordblks;
+        /* the plain detector, identification included, after its own warm-up frame */
+        rigcal_detect(pts, n_circles, &res, det_own, &img, NULL, NULL);
+        const size_t o0 = n_allocs;
+        for (int r = 0; r < 3; r++)
+            rigcal_detect(pts, n_circles, &res, det_own, &img, NULL, NULL);
+        own_allocs += n_allocs - o0;
     }
     const double med = median(times, nt);
     printf("  %-12s %4dx%-4d %2zu circles r~%2.0f px: median %7.3f ms, found %zu/%zu, "
-           "detector allocations after warm-up %zu (+%zu in rigcal_identify), heap delta %ld B\n"
+           "allocations after warm-up %zu (+%zu in identification), heap delta %ld B; end to "
+           "end (detector's own workspace, %d frames) %zu\n"
            "  %-12s stages (median ms): threshold %.3f, components %.3f, edges+fit %.3f, "
            "identify %.3f, centre %.3f; last frame: %zu runs, %zu components, %zu blobs\n",
-           label, w, h, n_circles, r_px, med, found, frames, allocs, id_allocs, heap_delta, "",
-           median(stage[0], nt), median(stage[1], nt), median(stage[2], nt), median(stage[3], nt),
-           median(stage[4], nt), last.n_runs, last.n_components, last.n_blobs);
+           label, w, h, n_circles, r_px, med, found, frames, allocs, id_allocs, heap_delta,
+           3 * NPOSE, own_allocs, "", median(stage[0], nt), median(stage[1], nt),
+           median(stage[2], nt), median(stage[3], nt), median(stage[4], nt), last.n_runs,
+           last.n_components, last.n_blobs);
     free(times);
     for (int i = 0; i < 5; i++)
         free(stage[i]);
     free(pts);
     rigcal_detector_destroy(det);
+    rigcal_detector_destroy(det_own);
+    rigcal_identify_workspace_destroy(iws);
     rigcal_image_free(&img);
     rigcal_target_destroy(target);
     return 0;

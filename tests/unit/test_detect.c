@@ -775,10 +775,14 @@ static void test_detect_bad_input_plain_images(void **state)
     rigcal_detect_params_t p;
     rigcal_detect_params_init(&p);
     assert_true(p.min_contrast == 30 && p.max_residual_px == 0.3 && p.true_centre == 1);
+    assert_true(p.max_residual_rel == 0.015);
     p.min_radius_px = -1;
     rigcal_detector_t *bad = (rigcal_detector_t *)&p;
     assert_int_equal(rigcal_detector_create(&bad, t, &p), RIGCAL_STATUS_INVAL);
     assert_null(bad);
+    rigcal_detect_params_init(&p);
+    p.max_residual_rel = -0.01;
+    assert_int_equal(rigcal_detector_create(&bad, t, &p), RIGCAL_STATUS_INVAL);
     assert_int_equal(rigcal_detector_create(&bad, NULL, NULL), RIGCAL_STATUS_INVAL);
     rigcal_detector_destroy(NULL);
     rigcal_target_destroy(t);

@@ -13,6 +13,7 @@
 
 #include <cmocka.h>
 
+#include "custom_rings_target.h"
 #include "rigcal/detect.h"
 
 #ifndef IDENT_SCENES_PER_CLASS
@@ -752,21 +753,6 @@ static void run_random(const tcase_t *tc, uint64_t seed, size_t per_class)
     free(lab);
     rigcal_target_destroy(target);
 }
-
-/* A target file without a lattice: four ring markers and eight dots at irregular places. */
-static const char custom_text[] = "name custom-rings\n"
-                                  "ring 0 0 0 10 5\n"
-                                  "ring 1 120 5 10 5\n"
-                                  "ring 2 110 95 10 5\n"
-                                  "ring 3 -5 80 10 5\n"
-                                  "circle 4 40 20 6\n"
-                                  "circle 5 70 30 6\n"
-                                  "circle 6 30 60 6\n"
-                                  "circle 7 85 65 6\n"
-                                  "circle 8 55 85 6\n"
-                                  "circle 9 20 35 6\n"
-                                  "circle 10 95 40 6\n"
-                                  "circle 11 60 55 6\n";
 
 static const tcase_t cases[] = {
     {"cumcm2008", NULL, 1, 1, 1},

@@ -473,6 +473,7 @@ static void test_target_file_directives_and_markers(void **state)
                        "\r\n"
                        "\tplate -20 -20 40 20\r\n"
                        "face +z\r\n"
+                       "continues # the lattice goes on\r\n"
                        "circle 3 0 0 2   # first\r\n"
                        "circle 1 10 0 2\r\n"
                        "ring 7 20 0 2 .5\r\n"
@@ -497,6 +498,7 @@ static void test_target_file_directives_and_markers(void **state)
     rigcal_target_get_info(&info, t);
     assert_int_equal(info.layout, RIGCAL_TARGET_CUSTOM);
     assert_int_equal(info.front_z, 1);
+    assert_int_equal(info.lattice_continues, 1);
     assert_true(info.radius == 2.0);
     assert_true(info.plate[0] == -20 && info.plate[1] == -20 && info.plate[2] == 40 &&
                 info.plate[3] == 20);
@@ -508,6 +510,7 @@ static void test_target_file_directives_and_markers(void **state)
     t = must_parse("circle 0 0 0 1\ncircle 1 10 0 1\ncircle 2 0 10 3\n");
     rigcal_target_get_info(&info, t);
     assert_int_equal(info.front_z, -1);
+    assert_int_equal(info.lattice_continues, 0);
     assert_string_equal(rigcal_target_name(t), "");
     assert_true(info.radius == 1.0);
     assert_true(info.plate[0] == -5 && info.plate[1] == -3 && info.plate[2] == 13 &&
@@ -876,6 +879,7 @@ static void test_target_real_plate_files_parse(void **state)
     rigcal_target_get_info(&info, t);
     assert_int_equal(info.front_z, 1);
     assert_true(info.radius == 5.0);
+    assert_int_equal(info.lattice_continues, 0);
     rigcal_target_destroy(t);
 
     /* DICe: 10 x 8 at 3.5 mm, donuts at grid points (2,2), (7,2), (2,5). */
@@ -897,6 +901,7 @@ static void test_target_real_plate_files_parse(void **state)
     assert_int_equal(rings, 3);
     rigcal_target_get_info(&info, t);
     assert_int_equal(info.front_z, 1);
+    assert_int_equal(info.lattice_continues, 1);
     rigcal_target_destroy(t);
 
     /* The plates a spec describes (tests/targets/README.md). */
@@ -904,7 +909,7 @@ static void test_target_real_plate_files_parse(void **state)
         const char *spec;
         size_t count;
     } specs[] = {{"grid:8x10:25:7.5", 80}, {"agrid:5x4:30:10", 20},  {"hex:24x28:1.2:0.5", 336},
-                 {"grid:4x3:60:20", 12},   {"agrid:13x7:1:0.3", 91}, {"grid:7x7:1:0.3", 49}};
+                 {"grid:4x3:60:20", 12},   {"agrid:13x7:1:0.3", 91}, {"grid:7x7:1:0.25", 49}};
     for (size_t i = 0; i < sizeof specs / sizeof specs[0]; i++) {
         t = must_spec(specs[i].spec);
         rigcal_target_circles(t, &n);

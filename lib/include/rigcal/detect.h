@@ -51,6 +51,11 @@ typedef struct {
  * otherwise), an asymmetric grid seen whole is unambiguous, a symmetric grid seen whole is
  * labelled by convention ("orientation ambiguous" when the convention is off), and a second
  * lattice that also fits means "two targets in view".
+ * A target whose lattice continues beyond its circles (rigcal_target_info_t.lattice_continues: a
+ * sub-grid of a larger dot plate) is placed differently: regular cells off the target are the
+ * plate's own dots, a marker cell off the target or on a circle of another kind rules a placement
+ * out, and labels are given only when exactly one placement is left, i.e. when the markers in
+ * view fix the position (never by the symmetric convention).
  *
  * Symmetric targets: a target whose circle set, kinds included, is mapped onto itself by a
  * rotation of its lattice (a plain grid: 180 degrees, or 90 for a square one; a plain hexagonal
@@ -89,7 +94,8 @@ typedef struct {
  * looks the same mirrored, so there a mirror view cannot be told from a real one.
  *
  * Marker kinds must differ in ring/dot or in radius by a factor over 1.38 (ring holes by over
- * 0.26 of the radius); otherwise UNSUPPORTED. The call allocates its working memory. */
+ * 0.26 of the radius); otherwise UNSUPPORTED. rigcal_identify allocates its working memory for
+ * the call; rigcal_identify_ws takes it from a workspace that keeps it between calls. */
 
 typedef struct {
     rigcal_log_t log; /* debug lines about patches and placements; zeroed: none */
@@ -140,6 +146,26 @@ RIGCAL_API rigcal_status_t rigcal_identify(int32_t *blob_of_circle, size_t capac
                                            const rigcal_target_t *target,
                                            const rigcal_identify_params_t *params);
 
+/* Working memory kept between identification calls: once calls on similar scenes (blob count,
+ * target) have run, rigcal_identify_ws allocates nothing. Not thread-safe: one workspace per
+ * thread. rigcal_detector_t owns one for its own calls. */
+typedef struct rigcal_identify_workspace rigcal_identify_workspace_t;
+
+/* A new, empty workspace. INVAL for NULL, NOMEM. */
+RIGCAL_API rigcal_status_t rigcal_identify_workspace_create(rigcal_identify_workspace_t **out);
+
+/* Frees a workspace; NULL is accepted. */
+RIGCAL_API void rigcal_identify_workspace_destroy(rigcal_identify_workspace_t *workspace);
+
+/* rigcal_identify with its working memory from `workspace` (NULL: allocated for the call).
+ * Same contract and results, bit for bit. */
+RIGCAL_API rigcal_status_t rigcal_identify_ws(rigcal_identify_workspace_t *workspace,
+                                              int32_t *blob_of_circle, size_t capacity,
+                                              rigcal_identify_result_t *result,
+                                              const rigcal_blob_t *blobs, size_t n_blobs,
+                                              const rigcal_target_t *target,
+                                              const rigcal_identify_params_t *params);
+
 /* ---- Detection: the pipeline and its stages ------------------------------------------------
  *
  * rigcal_detect runs, on one grey image:
@@ -183,6 +209,10 @@ typedef struct {
     double min_axis_ratio;  /* smallest minor/major axis ratio (0.2 ~ 78 deg tilt), default 0.2 */
     double min_fill;        /* smallest blob area / moment-ellipse area, default 0.85 */
     double max_residual_px; /* largest RMS edge distance to the fitted conic, default 0.3 */
+    /* ... or, when larger, this times the circle image's radius (geometric mean of the fitted
+     * semi-axes): a printed dot's texture and a lens's departure from a conic grow with the
+     * circle (0.34-0.66 px on DICe's 48 px dots). Default 0.015; 0: the absolute limit alone. */
+    double max_residual_rel;
     /* A blob whose bounding box comes within this many pixels of the image border is excluded
      * (its edge is incomplete) and counted in the stats. Default 2. */
     double border_margin_px;
@@ -247,6 +277,11 @@ typedef struct {
     double homography[9];
     int32_t homography_normalised; /* nonzero: `homography` is in normalised coordinates */
     char reason[256];              /* why circles are missing; empty when found */
+    /* From identification (rigcal_identify_result_t): nonzero when the target is symmetric and
+     * the ids were chosen by the symmetric convention (defined up to the target's symmetry), and
+     * the order of that symmetry (1: ids absolute; 0: nothing identified). */
+    int32_t orientation_by_convention;
+    int32_t symmetry_order;
 } rigcal_detect_result_t;
 
 typedef struct rigcal_detector rigcal_detector_t;

@@ -60,6 +60,12 @@ typedef struct {
      * print, z into the plate); +1 for cumcm2008, whose figure has y up. Identification rejects
      * mirror-image views; the target file may set it with `face +z` or `face -z`. */
     int32_t front_z;
+    /* Nonzero: the listed circles are a sub-grid of a larger print whose lattice of regular
+     * circles continues beyond them (a dot plate larger than the view, e.g. DICe's, which is
+     * located by its markers). Identification then takes regular blobs on the lattice's
+     * continuation for the plate's own dots, not for clutter, and needs markers to fix the
+     * position. Target files set it with `continues`; 0 for everything else. */
+    int32_t lattice_continues;
 } rigcal_target_info_t;
 
 /* Where a target text or spec failed: 1-based line (0 when not tied to a line, e.g. a spec, an
@@ -117,6 +123,9 @@ RIGCAL_API rigcal_status_t rigcal_target_create_grid(rigcal_target_t **out,
  *                                       up to 127 bytes)
  *   face +z | face -z                  (optional, at most once, default -z: see
  *                                       rigcal_target_info_t)
+ *   continues                          (optional, at most once: the print's lattice of regular
+ *                                       circles continues beyond the listed ones; see
+ *                                       rigcal_target_info_t.lattice_continues)
  * ID is a decimal integer 0..INT32_MAX; numbers are plain decimals [+-]d[.d][e[+-]d] of at most
  * 64 characters (no hex, inf or nan), read with '.' as the decimal point whatever the C locale. The
  * layout is CUSTOM, row/col -1, markers derived as described at rigcal_circle_t. Returns FORMAT for
