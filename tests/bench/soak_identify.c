@@ -598,7 +598,9 @@ int main(int argc, char **argv)
         memset(s, 0, sizeof s);
         rng_t rng = {0x5eed0000u + li};
         for (int sc = 0; sc < SC_COUNT; sc++) {
-            for (size_t q = 0; q < per; q++) {
+            /* `per` scenes of the class: a random pose that gives no usable scene is drawn
+             * again (at most 20 times per scene) */
+            for (size_t q = 0; s[sc].scenes < per && s[sc].skipped < 20 * per; q++) {
                 const int ninst = make_scene(&w, &rng, &L, sc);
                 if (!ninst) {
                     s[sc].skipped++;
@@ -680,7 +682,7 @@ int main(int argc, char **argv)
     size_t scenes = 0, bad = 0;
     printf("totals:\n");
     for (int sc = 0; sc < SC_COUNT; sc++) {
-        printf("  %-11s scenes %5zu (%zu poses skipped): found %5zu (%.1f%%), partial %5zu, not "
+        printf("  %-11s scenes %5zu (%zu poses redrawn): found %5zu (%.1f%%), partial %5zu, not "
                "found %5zu, points %7zu, mislabels %zu\n",
                sc_name[sc], tot[sc].scenes, tot[sc].skipped, tot[sc].found,
                100.0 * (double)tot[sc].found / (double)(tot[sc].scenes ? tot[sc].scenes : 1),

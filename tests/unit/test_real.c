@@ -37,43 +37,49 @@ typedef struct {
      * figures after the misses were looked at (see the comment at each set). */
     int images;
     int expect_found;
+    /* Images in which some circles must be identified (found or partial); -1: not required */
+    int expect_identified;
 } rset_t;
 
 static const rset_t sets[] = {
     /* OpenCV's own symmetric 7x7 photos: the whole grid in all 14 (checked by eye, also the
      * misses circles2, 7, 10 and 11). Radius / pitch 0.25, measured: blob radius over
      * nearest-neighbour distance is 0.25 head-on (circles1, circles12) */
-    {"opencv_testdata_circles_acircles/circles", NULL, "grid:7x7:1:0.25", LAB_NONE, NULL, 14, 14},
+    {"opencv_testdata_circles_acircles/circles", NULL, "grid:7x7:1:0.25", LAB_NONE, NULL, 14, 14,
+     -1},
     /* acircles1-3: OpenCV's perf-test size (7,13); 4-9 show a smaller target of undocumented
      * size, so this spec cannot find them: no count required */
     {"opencv_testdata_circles_acircles/asymmetric_circles", "acircles", "agrid:13x7:1:0.3",
-     LAB_NONE, NULL, 9, -1},
+     LAB_NONE, NULL, 9, -1, -1},
     /* all found: every image shows the whole target */
-    {"boofcv_sony_hx5v_circle_regular", NULL, "grid:8x10:25:7.5", LAB_NONE, NULL, 6, 6},
+    {"boofcv_sony_hx5v_circle_regular", NULL, "grid:8x10:25:7.5", LAB_NONE, NULL, 6, 6, -1},
     {"boofcv_sony_hx5v_circle_asym", NULL, "agrid:5x4:30:10", LAB_CENTRES, "labels_validationboof",
-     9, 9},
+     9, 9, -1},
     /* whole in image01 (checked by eye); the other misses not yet looked at: no count required */
-    {"boofcv_sony_hx5v_circle_hexagonal", NULL, "hex:24x28:1.2:0.5", LAB_NONE, NULL, 7, -1},
+    {"boofcv_sony_hx5v_circle_hexagonal", NULL, "hex:24x28:1.2:0.5", LAB_NONE, NULL, 7, -1, -1},
     /* the whole target in all 4 (the miss, image04, checked by eye) */
     {"validationboof_circle_detection_labeled/asym_distant", NULL, "agrid:5x4:30:10", LAB_CENTRES,
-     NULL, 4, 4},
+     NULL, 4, 4, -1},
     /* close-ups: not every miss looked at yet: no count required */
     {"validationboof_circle_detection_labeled/asym_large", NULL, "agrid:5x4:30:10", LAB_CENTRES,
-     NULL, 6, -1},
+     NULL, 6, -1, -1},
     /* all found */
     {"validationboof_circle_detection_labeled/regular_distant", NULL, "grid:4x3:60:20",
-     LAB_ELLIPSES, NULL, 5, 5},
+     LAB_ELLIPSES, NULL, 5, 5, -1},
     /* fisheye (image00) and close-up (image01) show the whole target (checked by eye); the
      * other misses not yet looked at: no count required */
     {"validationboof_circle_detection_labeled/regular_fisheye", NULL, "grid:4x3:60:20",
-     LAB_ELLIPSES, NULL, 5, -1},
+     LAB_ELLIPSES, NULL, 5, -1, -1},
     {"validationboof_circle_detection_labeled/regular_large", NULL, "grid:4x3:60:20", LAB_ELLIPSES,
-     NULL, 7, -1},
+     NULL, 7, -1, -1},
     /* 2.png has the origin dot on the image border (a partial view): no count required */
     {"rct_modified_circlegrid_10x10/images", NULL, "@rosi_modified_circlegrid_10x10.txt", LAB_NONE,
-     NULL, 15, -1},
-    /* the plate is larger than the view: partial views */
-    {"dice_stereo_donutdots_3p5mm", NULL, "@dice_donutdots_3p5mm.txt", LAB_NONE, NULL, 28, -1},
+     NULL, 15, -1, -1},
+    /* The plate is larger than the view and continues beyond the 10 x 8 sub-grid on all sides:
+     * every view is identified through its donuts. 15 show the whole sub-grid; in the other 13
+     * the circles not identified are all cut by the image border (their predicted centres lie
+     * within 46 px of it, at a dot radius of about 48 px). */
+    {"dice_stereo_donutdots_3p5mm", NULL, "@dice_donutdots_3p5mm.txt", LAB_NONE, NULL, 28, 15, 28},
 };
 
 static int has_image_ext(const char *name)
@@ -155,6 +161,8 @@ typedef struct {
     size_t images, found, partial, not_found, by_convention, failed_read;
     size_t labelled_points, mislabels;
     double err2, err_max;
+    double bias[2];             /* sum of point minus label, px */
+    double err2_half, max_half; /* against the labels moved by -1/2 px on both axes */
 } rstats_t;
 
 /* Compares the identified points with the image's hand labels, matched by nearest neighbour
@@ -193,6 +201,11 @@ static void check_labels(rstats_t *rs, int32_t *perm, const rigcal_detect_point_
         perm[pts[q].id] = (int32_t)best;
         rs->labelled_points++;
         rs->err2 += bd * bd;
+        rs->bias[0] += p[0] - lab[best][0];
+        rs->bias[1] += p[1] - lab[best][1];
+        const double dh = hypot(p[0] - (lab[best][0] - 0.5), p[1] - (lab[best][1] - 0.5));
+        rs->err2_half += dh * dh;
+        rs->max_half = fmax(rs->max_half, dh);
         rs->err_max = fmax(rs->err_max, bd);
     }
 }
@@ -294,15 +307,27 @@ static void run_set(const rset_t *set)
     printf("  images %zu, found %zu (%zu by convention), partial %zu, not found %zu", rs.images,
            rs.found, rs.by_convention, rs.partial, rs.not_found);
     if (rs.labelled_points)
-        printf("; %s vs hand labels over %zu points: RMS %.3f px, max %.3f px, %zu mislabels",
+        printf("; %s vs labels over %zu points: RMS %.3f px, max %.3f px, mean (point - label) "
+               "(%+.3f, %+.3f) px, %zu mislabels",
                set->labels == LAB_ELLIPSES ? "ellipse centres" : "centres", rs.labelled_points,
-               sqrt(rs.err2 / (double)rs.labelled_points), rs.err_max, rs.mislabels);
+               sqrt(rs.err2 / (double)rs.labelled_points), rs.err_max,
+               rs.bias[0] / (double)rs.labelled_points, rs.bias[1] / (double)rs.labelled_points,
+               rs.mislabels);
+    /* The ValidationBoof/BoofCV points sit about +1/2 px from OpenCV's convention (pixel centres
+     * at integers) on both axes in every set (its automatic detections, hand clicks and hand
+     * fitted ellipses alike): the same error against the labels in OpenCV's convention. */
+    if (rs.labelled_points)
+        printf("\n    against the labels moved by (-0.5, -0.5) px (their pixel-centre convention "
+               "to OpenCV's): RMS %.3f px, max %.3f px",
+               sqrt(rs.err2_half / (double)rs.labelled_points), rs.max_half);
     printf("\n");
     assert_int_equal(rs.failed_read, 0);
     assert_int_equal(rs.images, set->images);
     assert_int_equal(rs.mislabels, 0);
     if (set->expect_found >= 0)
         assert_int_equal(rs.found, set->expect_found);
+    if (set->expect_identified >= 0)
+        assert_int_equal(rs.found + rs.partial, set->expect_identified);
     for (size_t i = 0; i < ni; i++)
         free(names[i]);
     free(pts);

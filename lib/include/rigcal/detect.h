@@ -204,7 +204,8 @@ typedef struct {
      * for a tile to set its own threshold. Above the noise range of the tile neighbourhood
      * (about 6.5 sigma), below the circles' contrast. Default 30. */
     double min_contrast;
-    double min_radius_px;   /* smallest circle image (geometric mean of semi-axes), default 3 */
+    double min_radius_px;   /* smallest circle image (geometric mean of semi-axes), default 2 (a
+                               4 px circle seen at 75 degrees) */
     double max_radius_px;   /* largest, default 250 */
     double min_axis_ratio;  /* smallest minor/major axis ratio (0.2 ~ 78 deg tilt), default 0.2 */
     double min_fill;        /* smallest blob area / moment-ellipse area, default 0.85 */
