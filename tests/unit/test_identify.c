@@ -1084,6 +1084,118 @@ static void test_identify_bad_input(void **state)
     rigcal_target_destroy(t);
 }
 
+/* A plate whose dots continue beyond its 6 x 5 sub-grid (the target file says `continues`): the
+ * view shows the sub-grid with a ring of plate dots around it; the donuts fix the labels. Without
+ * a donut in view nothing does. */
+static void test_identify_continued_plate(void **state)
+{
+    (void)state;
+    char text[4096];
+    size_t len = (size_t)snprintf(text, sizeof text, "continues\n");
+    for (int r = 0; r < 5; r++)
+        for (int c = 0; c < 6; c++) {
+            const int ring = (r == 1 && c == 1) || (r == 1 && c == 4) || (r == 3 && c == 1);
+            len += (size_t)snprintf(text + len, sizeof text - len,
+                                    ring ? "ring %d %g %g 0.8 0.25\n" : "circle %d %g %g 0.7\n",
+                                    r * 6 + c, (c + 2) * 3.5, (r + 2) * 3.5);
+        }
+    rigcal_target_t *sub = NULL, *plate = NULL;
+    rigcal_target_error_t err;
+    assert_int_equal(rigcal_target_parse(&sub, &err, text, len), RIGCAL_STATUS_OK);
+    assert_int_equal(
+        rigcal_target_from_spec(&plate, &err,
+                                "grid:9x10:3.5:0.7,ring=3:3:0.25:0.8,ring=3:6:0.25:0.8,"
+                                "ring=5:3:0.25:0.8"),
+        RIGCAL_STATUS_OK);
+    rigcal_blob_t b[90];
+    size_t n = head_on(b, plate, 10.0, 0);
+    size_t nsub;
+    const rigcal_circle_t *sc = rigcal_target_circles(sub, &nsub);
+    const rigcal_circle_t *pc = rigcal_target_circles(plate, &n);
+    int32_t truth[30], lab[30];
+    for (size_t k = 0; k < nsub; k++)
+        for (size_t j = 0; j < n; j++)
+            if (fabs(pc[j].x - sc[k].x) < 1e-9 && fabs(pc[j].y - sc[k].y) < 1e-9)
+                truth[k] = (int32_t)j;
+    rigcal_identify_result_t res;
+    assert_int_equal(rigcal_identify(lab, 30, &res, b, n, sub, NULL), RIGCAL_STATUS_OK);
+    assert_true(res.complete);
+    assert_int_equal(res.orientation_by_convention, 0);
+    for (size_t k = 0; k < nsub; k++)
+        assert_int_equal(lab[k], truth[k]);
+    /* without its donuts (all three hidden) the plate's dots fit anywhere */
+    rigcal_blob_t d[90];
+    size_t m = 0;
+    for (size_t j = 0; j < n; j++)
+        if (pc[j].kind != RIGCAL_CIRCLE_RING)
+            d[m++] = b[j];
+    assert_int_equal(rigcal_identify(lab, 30, &res, d, m, sub, NULL), RIGCAL_STATUS_NOTFOUND);
+    assert_true(strstr(res.reason, "position ambiguous") != NULL);
+    rigcal_target_destroy(sub);
+    rigcal_target_destroy(plate);
+}
+
+/* A partial view whose one visible donut imaged as a plain dot (its hole lost): the 180 degree
+ * placement then fits with no conflict, the true one only by that lost hole. Neither is certain
+ * (found by the image-level soak as 51 mislabels before the fix). */
+static void test_identify_ring_seen_as_dot_refused(void **state)
+{
+    (void)state;
+    rigcal_target_t *t = NULL;
+    rigcal_target_error_t err;
+    assert_int_equal(
+        rigcal_target_from_spec(
+            &t, &err, "grid:8x10:3.5:0.7,ring=2:2:0.25:0.8,ring=2:7:0.25:0.8,ring=5:2:0.25:0.8"),
+        RIGCAL_STATUS_OK);
+    rigcal_blob_t b[80], keep[80];
+    size_t n = head_on(b, t, 10.0, 0), m = 0;
+    const rigcal_circle_t *c = rigcal_target_circles(t, &n);
+    for (size_t k = 0; k < n; k++) {
+        /* rows 0-4 and the first two dots of row 5 in view, the donut at (2, 7) cut */
+        if (!(c[k].row < 5 || (c[k].row == 5 && c[k].col < 2)) || (c[k].row == 2 && c[k].col == 7))
+            continue;
+        keep[m] = b[k];
+        if (c[k].row == 2 && c[k].col == 2) {
+            keep[m].ring = 0;
+            keep[m].inner_ratio = 0.0;
+        }
+        m++;
+    }
+    int32_t lab[80];
+    rigcal_identify_result_t res;
+    assert_int_equal(rigcal_identify(lab, 80, &res, keep, m, t, NULL), RIGCAL_STATUS_NOTFOUND);
+    for (size_t k = 0; k < n; k++)
+        assert_int_equal(lab[k], -1);
+    rigcal_target_destroy(t);
+}
+
+/* The workspace: the same labels as without one, call after call, and bad arguments. */
+static void test_identify_workspace_reused(void **state)
+{
+    (void)state;
+    assert_int_equal(rigcal_identify_workspace_create(NULL), RIGCAL_STATUS_INVAL);
+    rigcal_identify_workspace_destroy(NULL);
+    rigcal_identify_workspace_t *ws = NULL;
+    assert_int_equal(rigcal_identify_workspace_create(&ws), RIGCAL_STATUS_OK);
+    const char *specs[] = {"grid:10x10:20:5,dot=0:0:10", "cumcm2008", "hex:8x11:12:4,dot=0:0:5.8"};
+    for (int round = 0; round < 2; round++)
+        for (size_t q = 0; q < sizeof specs / sizeof specs[0]; q++) {
+            rigcal_target_t *t = NULL;
+            rigcal_target_error_t err;
+            assert_int_equal(rigcal_target_from_spec(&t, &err, specs[q]), RIGCAL_STATUS_OK);
+            rigcal_blob_t b[100];
+            size_t n = head_on(b, t, 2.0, 0);
+            int32_t a[100], w[100];
+            rigcal_identify_result_t ra, rw;
+            assert_int_equal(rigcal_identify(a, 100, &ra, b, n, t, NULL), RIGCAL_STATUS_OK);
+            assert_int_equal(rigcal_identify_ws(ws, w, 100, &rw, b, n, t, NULL), RIGCAL_STATUS_OK);
+            assert_memory_equal(a, w, n * sizeof *a);
+            assert_memory_equal(&ra, &rw, sizeof ra);
+            rigcal_target_destroy(t);
+        }
+    rigcal_identify_workspace_destroy(ws);
+}
+
 /* Median time of identifying `spec` seen whole among `nclutter` clutter blobs. */
 static double time_identify(const char *spec, size_t nclutter, size_t reps, int *found)
 {
@@ -1164,6 +1276,9 @@ int main(void)
         cmocka_unit_test(test_identify_symmetric_grid_reason),
         cmocka_unit_test(test_identify_symmetric_grid_convention),
         cmocka_unit_test(test_identify_origin_dot_partial),
+        cmocka_unit_test(test_identify_continued_plate),
+        cmocka_unit_test(test_identify_ring_seen_as_dot_refused),
+        cmocka_unit_test(test_identify_workspace_reused),
         cmocka_unit_test(test_identify_large_scenes),
         cmocka_unit_test(test_identify_random_cumcm2008),
         cmocka_unit_test(test_identify_random_asymmetric),
