@@ -9,6 +9,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/wait.h>
+#include <unistd.h>
 
 #include <cmocka.h>
 
@@ -106,12 +107,47 @@ static void test_cli_unknown_command_and_no_command(void **state)
     assert_non_null(strstr(r.err, "usage: rigcal"));
 }
 
+/* `detect --json` says whether the ids came from the symmetric convention: yes for a plain grid
+ * (2-fold symmetric), no for the five-circle target. */
+static void test_cli_detect_json_orientation_by_convention(void **state)
+{
+    (void)state;
+    static run_t r;
+    char img[] = "/tmp/rigcal_cli_grid_XXXXXX.png";
+    int fd = mkstemps(img, 4);
+    assert_true(fd >= 0);
+    close(fd);
+    char args[512];
+    snprintf(args, sizeof args, "render --target grid:4x5:20:6 --look 500,10,0,0 -o %s", img);
+    run(&r, args);
+    assert_int_equal(r.status, 0);
+    snprintf(args, sizeof args, "detect --json --target grid:4x5:20:6 %s", img);
+    run(&r, args);
+    assert_int_equal(r.status, 0);
+    assert_non_null(strstr(r.out, "\"orientation_by_convention\":true"));
+    assert_non_null(strstr(r.out, "\"symmetry_order\":2"));
+    snprintf(args, sizeof args, "detect --target grid:4x5:20:6 %s", img);
+    run(&r, args);
+    assert_non_null(strstr(r.out, "orientation by convention"));
+    remove(img);
+    char json[sizeof img + 8];
+    snprintf(json, sizeof json, "%.*s.json", (int)(strlen(img) - 4), img);
+    remove(json);
+    snprintf(args, sizeof args, "detect --json --target cumcm2008 %s/cumcm2008/frame0.png",
+             RIGCAL_FIXTURES);
+    run(&r, args);
+    assert_int_equal(r.status, 0);
+    assert_non_null(strstr(r.out, "\"orientation_by_convention\":false"));
+    assert_non_null(strstr(r.out, "\"symmetry_order\":1"));
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
         cmocka_unit_test(test_cli_every_command_has_help),
         cmocka_unit_test(test_cli_unknown_option_is_an_error),
         cmocka_unit_test(test_cli_unknown_command_and_no_command),
+        cmocka_unit_test(test_cli_detect_json_orientation_by_convention),
     };
     return cmocka_run_group_tests(tests, NULL, NULL);
 }
