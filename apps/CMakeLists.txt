@@ -25,8 +25,35 @@ add_executable(rigcal_cli
   rigcal/cmd_render.c
   rigcal/cmd_detect.c
   rigcal/cmd_calibrate.c
+  rigcal/cmd_run.c
 )
 rigcal_target_defaults(rigcal_cli)
 set_target_properties(rigcal_cli PROPERTIES OUTPUT_NAME rigcal)
 target_link_libraries(rigcal_cli PRIVATE rigcal rigcal_imageio rigcal_render PkgConfig::CJSON m)
+target_link_libraries(rigcal_cli PRIVATE rigcal_daemon)
 install(TARGETS rigcal_cli RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+
+# The daemon's modules (`rigcal run`): capture, view selection and hints, drift, status, truth.
+add_library(rigcal_daemon STATIC
+  rigcal/daemon/rigtruth.c
+  rigcal/daemon/capture.c
+  rigcal/daemon/views.c
+  rigcal/daemon/drift.c
+  rigcal/daemon/status.c
+  rigcal/daemon/rigcalib.c
+  rigcal/daemon/daemon.c
+)
+rigcal_target_defaults(rigcal_daemon)
+target_include_directories(rigcal_daemon PUBLIC rigcal/daemon)
+target_link_libraries(rigcal_daemon PUBLIC rigcal rigcal_capture rigcal_imageio PkgConfig::CJSON
+                                    PRIVATE m)
+if(RIGCAL_CAPTURE_V4L2)
+  target_compile_definitions(rigcal_daemon PRIVATE DAEMON_HAVE_V4L2)
+endif()
+
+# The example of firmware's side: triangulation with rig-file reloads, linking lib/ alone.
+add_executable(rigcal_firmware_example firmware/firmware_example.c)
+rigcal_target_defaults(rigcal_firmware_example)
+set_target_properties(rigcal_firmware_example PROPERTIES OUTPUT_NAME rigcal-firmware-example)
+target_link_libraries(rigcal_firmware_example PRIVATE rigcal)
+install(FILES rigcal/rigcal.service DESTINATION ${CMAKE_INSTALL_LIBDIR}/systemd/system)

@@ -17,6 +17,7 @@ add_library(rigcal
   src/calib_geom.cpp
   src/calib_solve.cpp
   src/calib_global.cpp
+  src/rigwatch.c
 )
 add_library(rigcal::rigcal ALIAS rigcal)
 rigcal_target_defaults(rigcal)

@@ -56,6 +56,11 @@ if(RIGCAL_BUILD_APPS)
   target_compile_definitions(test_cli PRIVATE RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>")
   add_dependencies(test_cli rigcal_cli)
   add_subdirectory(bench)
+  # The generator of tests/fixtures/rig/ and of larger rendered rig recordings.
+  add_executable(make_rig_recording fixtures/rig/make_rig_recording.c)
+  rigcal_target_defaults(make_rig_recording)
+  target_link_libraries(make_rig_recording PRIVATE rigcal_daemon rigcal_render rigcal_imageio m)
+  rigcal_add_test(daemon LIBS rigcal_daemon)
 endif()
 
 # The installed package works for a consumer, by CMake package and by pkg-config. A sanitized

@@ -54,5 +54,6 @@ void cli_log_stderr(void *user, rigcal_log_level_t level, const char *message);
 extern const cli_command_t cli_cmd_calibrate;
 extern const cli_command_t cli_cmd_render;
 extern const cli_command_t cli_cmd_detect;
+extern const cli_command_t cli_cmd_run;
 
 #endif

@@ -9,6 +9,7 @@ static const cli_command_t *const commands[] = {
     &cli_cmd_detect,
     &cli_cmd_calibrate,
     &cli_cmd_render,
+    &cli_cmd_run,
 };
 #define N_COMMANDS (sizeof commands / sizeof commands[0])
 

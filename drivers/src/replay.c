@@ -6,6 +6,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <strings.h>
 #include <time.h>
 
 #include "pgm.h"
@@ -314,6 +315,73 @@ static char *frame_path(const replay_t *r, const item_t *it)
     return p;
 }
 
+/* Frame files are PGM unless a decoder is given and the name does not end in ".pgm". */
+static int uses_decoder(const replay_t *r, const char *path)
+{
+    size_t n = strlen(path);
+    return r->params.decode && !(n >= 4 && strcasecmp(path + n - 4, ".pgm") == 0);
+}
+
+static rigcal_status_t decode_frame(const replay_t *r, const char *path, rigcal_image_t *img,
+                                    char *why, size_t why_cap)
+{
+    memset(img, 0, sizeof *img);
+    why[0] = '\0';
+    rigcal_status_t st = r->params.decode(r->params.decode_user, path, img, why, why_cap);
+    if (st == RIGCAL_STATUS_OK && rigcal_image_check(img) != RIGCAL_STATUS_OK) {
+        rigcal_image_free(img);
+        snprintf(why, why_cap, "%s: the decoder gave no valid image", path);
+        st = RIGCAL_STATUS_FORMAT;
+    } else if (st != RIGCAL_STATUS_OK && !why[0]) {
+        snprintf(why, why_cap, "%s: %s", path, rigcal_strerror(st));
+    }
+    return st;
+}
+
+/* The header of a frame file, by the PGM reader or the decoder. */
+static rigcal_status_t probe_frame(const replay_t *r, const char *path, rigcal_pgm_header_t *h,
+                                   char *why, size_t why_cap)
+{
+    if (!uses_decoder(r, path))
+        return rigcal_pgm_probe_(path, h, why, why_cap);
+    rigcal_image_t img;
+    rigcal_status_t st = decode_frame(r, path, &img, why, why_cap);
+    if (st != RIGCAL_STATUS_OK)
+        return st;
+    h->width = img.width;
+    h->height = img.height;
+    h->format = img.format;
+    h->bits = img.format == RIGCAL_IMAGE_GREY8 ? 8 : img.bits;
+    h->maxval = (int32_t)((1u << h->bits) - 1u);
+    rigcal_image_free(&img);
+    return RIGCAL_STATUS_OK;
+}
+
+/* Reads a frame file into `dst` (the stream's size and depth, else FORMAT). */
+static rigcal_status_t load_frame(const replay_t *r, const char *path, const rigcal_image_t *dst,
+                                  char *why, size_t why_cap)
+{
+    if (!uses_decoder(r, path))
+        return rigcal_pgm_load_(path, dst, why, why_cap);
+    rigcal_image_t img;
+    rigcal_status_t st = decode_frame(r, path, &img, why, why_cap);
+    if (st != RIGCAL_STATUS_OK)
+        return st;
+    int32_t bits = img.format == RIGCAL_IMAGE_GREY8 ? 8 : img.bits;
+    if (img.width != dst->width || img.height != dst->height || img.format != dst->format ||
+        bits != dst->bits) {
+        snprintf(why, why_cap, "%s: %dx%d %d-bit, the stream is %dx%d %d-bit", path, (int)img.width,
+                 (int)img.height, (int)bits, (int)dst->width, (int)dst->height, (int)dst->bits);
+        rigcal_image_free(&img);
+        return RIGCAL_STATUS_FORMAT;
+    }
+    size_t row = (size_t)img.width * rigcal_image_format_bytes(img.format);
+    for (int32_t y = 0; y < img.height; y++)
+        memcpy(rigcal_image_row(dst, y), rigcal_image_row(&img, y), row);
+    rigcal_image_free(&img);
+    return RIGCAL_STATUS_OK;
+}
+
 /* The stream's geometry is the first frame file that reads as a PGM: a damaged first frame is
  * one bad frame, not a bad recording. */
 static rigcal_status_t find_geometry(rigcal_source_t *s, replay_t *r)
@@ -326,7 +394,7 @@ static rigcal_status_t find_geometry(rigcal_source_t *s, replay_t *r)
         char *path = frame_path(r, &r->items[i]);
         if (!path)
             return RIGCAL_STATUS_NOMEM;
-        last = rigcal_pgm_probe_(path, &r->header, why, sizeof why);
+        last = probe_frame(r, path, &r->header, why, sizeof why);
         free(path);
         if (last == RIGCAL_STATUS_OK)
             return RIGCAL_STATUS_OK;
@@ -475,7 +543,7 @@ static rigcal_status_t replay_dequeue(rigcal_source_t *s, rigcal_frame_t *frame,
         if (!path)
             return RIGCAL_STATUS_NOMEM;
         char why[300];
-        rigcal_status_t st = rigcal_pgm_load_(path, &r->slots[slot], why, sizeof why);
+        rigcal_status_t st = load_frame(r, path, &r->slots[slot], why, sizeof why);
         free(path);
         r->pos++;
         if (st != RIGCAL_STATUS_OK)

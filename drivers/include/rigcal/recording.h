@@ -38,6 +38,14 @@ typedef struct {
                         * so a replay repeats exactly whatever the timing; default 1 */
     rigcal_capture_ts_source_t ts_source; /* what the recorded timestamps mark; default UNKNOWN */
     rigcal_log_t log;                     /* where details of bad input go; default none */
+    /* Frame files in another format than PGM (names not ending in ".pgm", e.g. PNG to keep a
+     * bundled recording small): drivers link no image library, so the application decodes them.
+     * Called with the frame file's path; on OK `*out` holds a new image from rigcal_image_alloc
+     * (the replay checks it against the stream's size and depth, copies it and frees it);
+     * otherwise a status with the reason in `why`. NULL (default): every file is read as PGM. */
+    rigcal_status_t (*decode)(void *user, const char *path, rigcal_image_t *out, char *why,
+                              size_t why_size);
+    void *decode_user;
 } rigcal_replay_params_t;
 
 /* Fills `params` with the defaults above. NULL is ignored. */
