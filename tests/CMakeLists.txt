@@ -36,6 +36,7 @@ if(RIGCAL_BUILD_APPS) # the photos are decoded by the apps' image reader
   rigcal_add_test(real LIBS rigcal_imageio LABELS real)
 endif()
 rigcal_add_test(rigfile)
+rigcal_add_test(rigwatch)
 rigcal_add_test(calib)
 rigcal_add_test(capture LIBS rigcal_capture)
 rigcal_add_test(replay LIBS rigcal_capture)
@@ -61,6 +62,15 @@ if(RIGCAL_BUILD_APPS)
   rigcal_target_defaults(make_rig_recording)
   target_link_libraries(make_rig_recording PRIVATE rigcal_daemon rigcal_render rigcal_imageio m)
   rigcal_add_test(daemon LIBS rigcal_daemon)
+  # End to end: `rigcal run` on the bundled recording, its faults, signals and SIGKILL.
+  add_executable(test_daemon_e2e e2e/test_daemon_e2e.c)
+  rigcal_target_defaults(test_daemon_e2e)
+  target_link_libraries(test_daemon_e2e PRIVATE rigcal_daemon PkgConfig::CMOCKA m)
+  target_compile_definitions(test_daemon_e2e PRIVATE RIGCAL_FIXTURES="${RIGCAL_FIXTURES}"
+    RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>" MAKE_RIG_EXE="$<TARGET_FILE:make_rig_recording>")
+  add_dependencies(test_daemon_e2e rigcal_cli make_rig_recording)
+  add_test(NAME daemon_e2e COMMAND test_daemon_e2e)
+  set_tests_properties(daemon_e2e PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 900 LABELS "e2e")
 endif()
 
 # The installed package works for a consumer, by CMake package and by pkg-config. A sanitized

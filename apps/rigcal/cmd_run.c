@@ -42,7 +42,7 @@ static const char help[] =
     "  --truth FILE           a rig truth file to compare the result with\n"
     "\n"
     "views:\n"
-    "  --views N              views wanted (progress only; default 12)\n"
+    "  --views N              views wanted (progress only; default 10)\n"
     "  --min-views N          views before the set may suffice (default 10)\n"
     "  --max-views N          the set suffices at N views whatever is missing (default 20)\n"
     "  --still-px PX          stillness threshold between consecutive pairs (default 1.0)\n"

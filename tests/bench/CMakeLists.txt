@@ -15,3 +15,14 @@ target_include_directories(bench_calib PRIVATE ${PROJECT_SOURCE_DIR}/tests/unit)
 target_link_libraries(bench_calib PRIVATE rigcal m)
 add_test(NAME bench_calib_smoke COMMAND bench_calib --quick)
 set_tests_properties(bench_calib_smoke PROPERTIES LABELS "bench" TIMEOUT 600)
+
+# The daemon: rig error vs truth and views needed vs every frame, drift of 0.1 degree, CPU per
+# frame pair and peak RSS at 1280x960 (rendered first into the build folder; several minutes).
+add_executable(bench_daemon bench_daemon.c)
+rigcal_target_defaults(bench_daemon)
+target_link_libraries(bench_daemon PRIVATE rigcal_daemon m)
+target_compile_definitions(bench_daemon PRIVATE RIGCAL_FIXTURES="${RIGCAL_FIXTURES}"
+  RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>" MAKE_RIG_EXE="$<TARGET_FILE:make_rig_recording>")
+add_dependencies(bench_daemon rigcal_cli make_rig_recording)
+add_test(NAME bench_daemon_smoke COMMAND bench_daemon --quick)
+set_tests_properties(bench_daemon_smoke PROPERTIES LABELS "bench" TIMEOUT 900)

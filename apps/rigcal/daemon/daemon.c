@@ -60,7 +60,8 @@ typedef struct {
     double detect_ms, loop_ms; /* thread CPU time, all pairs */
     double last_status_wall, last_write_try;
     char last_progress[256];
-    int calib_failed, write_failed_final;
+    int calib_failed;
+    size_t failed_views; /* views kept when the last fit failed */
     uint64_t drift_flags;
     double drift_flag_seconds; /* of target views, first flag since the rig was set */
     uint64_t drift_flag_views;
@@ -243,6 +244,7 @@ static int calibrate_and_write(daemon_t *d, const char *why)
         set_error(d, "calibration failed: %s: %s", rigcal_status_name(st), sum.message);
         logf_(d, RIGCAL_LOG_ERROR, "%s", d->st.last_error);
         d->calib_failed = 1;
+        d->failed_views = d->views.n;
         set_state(d, before == DAEMON_STATE_CALIBRATING ? DAEMON_STATE_COLLECTING : before);
         return -1;
     }
@@ -531,6 +533,7 @@ int daemon_run(const daemon_options_t *o)
             continue;
         }
         daemon_pair_t pair;
+        double t0 = thread_ms();
         rigcal_status_t st = daemon_capture_next(d->cap, &pair, 200, msg, sizeof msg);
         if (st == RIGCAL_STATUS_TIMEOUT) {
             write_status(d, 0);
@@ -552,7 +555,7 @@ int daemon_run(const daemon_options_t *o)
             logf_(d, RIGCAL_LOG_WARN, "frame skipped: %s", msg[0] ? msg : rigcal_strerror(st));
             continue;
         }
-        double t0 = thread_ms();
+        double td = thread_ms();
         int watching = d->st.state == DAEMON_STATE_WATCHING;
         /* While watching, the rig's lenses make the true centres exact in undistorted
          * coordinates; while collecting no lens is known yet. */
@@ -570,9 +573,10 @@ int daemon_run(const daemon_options_t *o)
             continue;
         }
         daemon_offer_t verdict = DAEMON_OFFER_NOT_SEEN;
-        rigcal_status_t so =
-            watching ? daemon_views_track(&d->views, l, r)
-                     : daemon_views_offer(&d->views, &verdict, NULL, NULL, l, r, pair.timestamp_ns);
+        int tilt = DAEMON_TILT_NONE, size = DAEMON_SIZE_FAR;
+        rigcal_status_t so = watching ? daemon_views_track(&d->views, l, r)
+                                      : daemon_views_offer(&d->views, &verdict, &tilt, &size, l, r,
+                                                           pair.timestamp_ns);
         if (so != RIGCAL_STATUS_OK) {
             set_error(d, "out of memory keeping a view");
             logf_(d, RIGCAL_LOG_ERROR, "%s", d->st.last_error);
@@ -587,15 +591,19 @@ int daemon_run(const daemon_options_t *o)
             if (still)
                 watch_pair(d, l, r, pair.timestamp_ns);
         } else {
-            if (verdict == DAEMON_OFFER_KEPT)
-                logf_(d, RIGCAL_LOG_DEBUG, "pair %llu kept", (unsigned long long)pair.sequence);
+            logf_(d, RIGCAL_LOG_DEBUG,
+                  "pair %llu: %zu/%zu circles, motion %.2f px, tilt bin %d, size bin %d: %s",
+                  (unsigned long long)pair.sequence, l.n, r.n, d->views.last_motion_px, tilt, size,
+                  daemon_offer_name(verdict));
             progress(d);
             daemon_progress_t p;
             daemon_views_progress(&d->views, &p);
-            if (p.sufficient && calibrate_and_write(d, "the set suffices") == 0)
+            /* After a failed fit, try again only once the set has changed. */
+            if (p.sufficient && (!d->calib_failed || d->views.n != d->failed_views) &&
+                calibrate_and_write(d, "the set suffices") == 0)
                 flush_rig(d);
         }
-        d->detect_ms += t1 - t0;
+        d->detect_ms += t1 - td;
         d->loop_ms += thread_ms() - t0;
         write_status(d, 0);
     }

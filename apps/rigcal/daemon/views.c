@@ -12,7 +12,7 @@ void daemon_views_params_init(daemon_views_params_t *p)
     memset(p, 0, sizeof *p);
     p->still_px = 1.0;
     p->min_points = 8;
-    p->wanted = 12;
+    p->wanted = 10;
     p->min_views = 10;
     p->max_views = 20;
     p->min_coverage = 0.5;
@@ -368,7 +368,9 @@ rigcal_status_t daemon_views_offer(daemon_views_t *v, daemon_offer_t *verdict, i
         size_t cells = new_cells(v, 0, left);
         size_t cells_r = new_cells(v, 1, right);
         cells = cells_r > cells ? cells_r : cells;
-        int new_pose = tilt >= 0 && !v->pose_seen[tilt][size];
+        /* A new distance or tilt bin, or a new combination of the two. */
+        int new_pose = !v->size_seen[size] ||
+                       (tilt >= 0 && (!v->tilt_seen[tilt] || !v->pose_seen[tilt][size]));
         useful =
             nearest >= v->params.min_change_px && (new_pose || cells >= v->params.min_new_cells);
     }

@@ -45,7 +45,7 @@ typedef struct {
     double still_px;       /* a view is still when no circle moved more than this since the
                               previous pair, in either camera; default 1.0 */
     size_t min_points;     /* circles both cameras must share; default 8 */
-    size_t wanted;         /* views wanted (progress "kept/wanted"); default 12 */
+    size_t wanted;         /* views wanted (progress "kept/wanted"); default 10 */
     size_t min_views;      /* views before the set can suffice; default 10 */
     size_t max_views;      /* views after which the set suffices whatever is missing; default 20 */
     double min_coverage;   /* fraction of each camera's grid cells the set must cover; 0.5 */
