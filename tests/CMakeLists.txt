@@ -67,8 +67,9 @@ if(RIGCAL_BUILD_APPS)
   rigcal_target_defaults(test_daemon_e2e)
   target_link_libraries(test_daemon_e2e PRIVATE rigcal_daemon PkgConfig::CMOCKA m)
   target_compile_definitions(test_daemon_e2e PRIVATE RIGCAL_FIXTURES="${RIGCAL_FIXTURES}"
-    RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>" MAKE_RIG_EXE="$<TARGET_FILE:make_rig_recording>")
-  add_dependencies(test_daemon_e2e rigcal_cli make_rig_recording)
+    RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>" MAKE_RIG_EXE="$<TARGET_FILE:make_rig_recording>"
+    FIRMWARE_EXE="$<TARGET_FILE:rigcal_firmware_example>")
+  add_dependencies(test_daemon_e2e rigcal_cli make_rig_recording rigcal_firmware_example)
   add_test(NAME daemon_e2e COMMAND test_daemon_e2e)
   set_tests_properties(daemon_e2e PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 900 LABELS "e2e")
 endif()

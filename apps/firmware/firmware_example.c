@@ -77,6 +77,7 @@ int main(int argc, char **argv)
             frame++;
             at_frame_start = 1;
             printf("\n");
+            fflush(stdout);
             continue;
         }
         double xyz[3], err;

@@ -470,6 +470,86 @@ static void test_e2e_sigkill_never_damages_rig(void **state)
     }
 }
 
+/* Sends one frame of a single correspondence to the firmware example and reads its point. */
+static void firmware_frame(FILE *to, FILE *from, const double uv[4], double xyz[3])
+{
+    fprintf(to, "%.9f %.9f %.9f %.9f\n\n", uv[0], uv[1], uv[2], uv[3]);
+    fflush(to);
+    char line[256];
+    assert_non_null(fgets(line, sizeof line, from));
+    double err;
+    assert_int_equal(sscanf(line, "%lf %lf %lf %lf", &xyz[0], &xyz[1], &xyz[2], &err), 4);
+    assert_non_null(fgets(line, sizeof line, from)); /* the frame's end */
+}
+
+/* The firmware example triangulates with the rig file, picks up a replaced file between frames,
+ * and keeps its rig when the file is replaced by a damaged one. */
+static void test_e2e_firmware_reloads_between_frames(void **state)
+{
+    fixture_t *f = *state;
+    char path[128];
+    snprintf(path, sizeof path, "%s/firmware.yaml", f->dir);
+    copy_file(path, f->rig_copy);
+    rigcal_rig_t rig;
+    load_ok(&rig, path);
+    const double X[3] = {50.0, 20.0, 800.0};
+    double uv[4], xr[3];
+    assert_int_equal(rigcal_camera_project(uv, NULL, NULL, &rig.left, X), RIGCAL_STATUS_OK);
+    rigcal_pose_transform(xr, NULL, NULL, rig.rt_right_left, X);
+    assert_int_equal(rigcal_camera_project(uv + 2, NULL, NULL, &rig.right, xr), RIGCAL_STATUS_OK);
+
+    int in[2], out[2];
+    assert_int_equal(pipe(in), 0);
+    assert_int_equal(pipe(out), 0);
+    char errp[160];
+    snprintf(errp, sizeof errp, "%s/firmware.err", f->dir);
+    pid_t pid = fork();
+    assert_true(pid >= 0);
+    if (pid == 0) {
+        dup2(in[0], 0);
+        dup2(out[1], 1);
+        int fe = open(errp, O_WRONLY | O_CREAT | O_TRUNC, 0644);
+        dup2(fe, 2);
+        close(in[1]);
+        close(out[0]);
+        execl(FIRMWARE_EXE, FIRMWARE_EXE, path, (char *)NULL);
+        _exit(127);
+    }
+    close(in[0]);
+    close(out[1]);
+    FILE *to = fdopen(in[1], "w"), *from = fdopen(out[0], "r");
+    double p[3];
+    firmware_frame(to, from, uv, p);
+    for (int k = 0; k < 3; k++)
+        assert_true(fabs(p[k] - X[k]) < 1e-3);
+    /* The daemon replaces the file: a rig 1.5 times as wide sees the same pixels 1.5 times as
+     * far away. */
+    rigcal_rig_t wide = rig;
+    for (int k = 3; k < 6; k++)
+        wide.rt_right_left[k] *= 1.5;
+    assert_int_equal(rigcal_rig_derive(&wide), RIGCAL_STATUS_OK);
+    rigcal_file_error_t err;
+    assert_int_equal(rigcal_rig_save(&err, path, &wide, NULL), RIGCAL_STATUS_OK);
+    firmware_frame(to, from, uv, p);
+    for (int k = 0; k < 3; k++)
+        assert_true(fabs(p[k] - 1.5 * X[k]) < 1e-3);
+    /* Someone cuts the file short in place: refused, the wide rig stays in use. */
+    assert_int_equal(truncate(path, 200), 0);
+    firmware_frame(to, from, uv, p);
+    for (int k = 0; k < 3; k++)
+        assert_true(fabs(p[k] - 1.5 * X[k]) < 1e-3);
+    fclose(to);
+    fclose(from);
+    int status;
+    assert_int_equal(waitpid(pid, &status, 0), pid);
+    assert_true(WIFEXITED(status) && WEXITSTATUS(status) == 0);
+    static char log[8192];
+    slurp(log, sizeof log, errp);
+    assert_non_null(strstr(log, "frame 1: rig loaded"));
+    assert_non_null(strstr(log, "frame 2: rig file not used"));
+    assert_non_null(strstr(log, "keeping the current rig"));
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
@@ -483,6 +563,7 @@ int main(void)
         cmocka_unit_test(test_e2e_full_disk_keeps_old_file),
         cmocka_unit_test(test_e2e_signals),
         cmocka_unit_test(test_e2e_sigkill_never_damages_rig),
+        cmocka_unit_test(test_e2e_firmware_reloads_between_frames),
     };
     return cmocka_run_group_tests(tests, setup, teardown);
 }

@@ -13,7 +13,9 @@
 #include <string.h>
 #include <unistd.h>
 
+#include "capture.h"
 #include "drift.h"
+#include "imageio.h"
 #include "rigcal/camera.h"
 #include "rigcal/target.h"
 #include "rigtruth.h"
@@ -370,6 +372,98 @@ static void test_daemon_truth_round_trip(void **state)
     assert_int_equal(daemon_rig_truth_read(&back, path, msg, sizeof msg), RIGCAL_STATUS_IO);
 }
 
+/* The bundled recording replays through the daemon's capture: its PNG frames decoded by the
+ * replay's decode hook, every pair delivered, then the end. */
+static void test_daemon_capture_replays_png_recording(void **state)
+{
+    (void)state;
+    daemon_capture_params_t p;
+    daemon_capture_params_init(&p);
+    p.replay = RIGCAL_FIXTURES "/rig";
+    daemon_capture_t *c = NULL;
+    char msg[256];
+    assert_int_equal(daemon_capture_open(&c, &p, msg, sizeof msg), RIGCAL_STATUS_OK);
+    int32_t w, h;
+    daemon_capture_size(c, &w, &h);
+    assert_int_equal(w, W);
+    assert_int_equal(h, H);
+    int pairs = 0;
+    rigcal_status_t st;
+    daemon_pair_t pair;
+    while ((st = daemon_capture_next(c, &pair, 0, msg, sizeof msg)) == RIGCAL_STATUS_OK) {
+        assert_int_equal(pair.left.width, W);
+        assert_int_equal(pair.right.format, RIGCAL_IMAGE_GREY8);
+        daemon_capture_release(c, &pair);
+        pairs++;
+    }
+    assert_int_equal(st, RIGCAL_STATUS_NODEV);
+    assert_true(daemon_capture_ended(c));
+    daemon_rig_truth_t t;
+    assert_int_equal(daemon_rig_truth_read(&t, RIGCAL_FIXTURES "/rig/truth.json", msg, sizeof msg),
+                     RIGCAL_STATUS_OK);
+    assert_int_equal(pairs, t.frames);
+    daemon_capture_destroy(c);
+}
+
+/* A decoded frame of the wrong size is one bad frame: reported with its line, then the stream
+ * goes on. A missing recording fails open with a reason. */
+static void test_daemon_capture_bad_png_frame_skipped(void **state)
+{
+    (void)state;
+    char dir[] = "/tmp/test_daemon_rec_XXXXXX";
+    assert_non_null(mkdtemp(dir));
+    rigcal_image_t a, b;
+    assert_int_equal(rigcal_image_alloc(&a, 64, 48, RIGCAL_IMAGE_GREY8), RIGCAL_STATUS_OK);
+    assert_int_equal(rigcal_image_alloc(&b, 32, 48, RIGCAL_IMAGE_GREY8), RIGCAL_STATUS_OK);
+    char path[256], msg[256];
+    const char *names[3] = {"f0.png", "f1.png", "f2.png"};
+    for (int i = 0; i < 3; i++) {
+        snprintf(path, sizeof path, "%s/%s", dir, names[i]);
+        assert_int_equal(rigcal_imageio_write_png(path, i == 1 ? &b : &a, msg, sizeof msg),
+                         RIGCAL_STATUS_OK);
+    }
+    snprintf(path, sizeof path, "%s/frames.csv", dir);
+    FILE *f = fopen(path, "w");
+    assert_non_null(f);
+    fputs("camera,sequence,timestamp_ns,file\n", f);
+    for (int i = 0; i < 3; i++)
+        fprintf(f, "0,%d,%d000000,%s\n1,%d,%d000000,%s\n", i, 100 * i, names[i], i, 100 * i,
+                names[i]);
+    fclose(f);
+    daemon_capture_params_t p;
+    daemon_capture_params_init(&p);
+    p.replay = dir;
+    daemon_capture_t *c = NULL;
+    assert_int_equal(daemon_capture_open(&c, &p, msg, sizeof msg), RIGCAL_STATUS_OK);
+    daemon_pair_t pair;
+    assert_int_equal(daemon_capture_next(c, &pair, 0, msg, sizeof msg), RIGCAL_STATUS_OK);
+    daemon_capture_release(c, &pair);
+    assert_int_equal(daemon_capture_next(c, &pair, 0, msg, sizeof msg), RIGCAL_STATUS_FORMAT);
+    assert_non_null(strstr(msg, "f1.png"));
+    assert_non_null(strstr(msg, "32x48"));
+    rigcal_status_t st;
+    int more = 0;
+    while ((st = daemon_capture_next(c, &pair, 0, msg, sizeof msg)) != RIGCAL_STATUS_NODEV) {
+        if (st == RIGCAL_STATUS_OK) {
+            assert_int_equal(pair.sequence, 2);
+            daemon_capture_release(c, &pair);
+            more++;
+        }
+    }
+    assert_int_equal(more, 1);
+    daemon_capture_destroy(c);
+    rigcal_image_free(&a);
+    rigcal_image_free(&b);
+    char cmd[128];
+    snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);
+    assert_int_equal(system(cmd), 0);
+
+    p.replay = "/nonexistent/recording";
+    assert_int_not_equal(daemon_capture_open(&c, &p, msg, sizeof msg), RIGCAL_STATUS_OK);
+    assert_null(c);
+    assert_non_null(strstr(msg, "frames.csv"));
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
@@ -382,6 +476,8 @@ int main(void)
         cmocka_unit_test(test_daemon_drift_monitor_flags_once),
         cmocka_unit_test(test_daemon_status_line_has_every_field),
         cmocka_unit_test(test_daemon_truth_round_trip),
+        cmocka_unit_test(test_daemon_capture_replays_png_recording),
+        cmocka_unit_test(test_daemon_capture_bad_png_frame_skipped),
     };
     return cmocka_run_group_tests(tests, setup, teardown);
 }
