@@ -387,8 +387,9 @@ static void test_e2e_write_fails_midway_keeps_old_file(void **state)
     spawn_opts_t o = {0};
     o.fsize_limit = 1024;
     static proc_t p;
-    RUN(&p, &o, "run", "--target", TARGET, "--replay", RECORDING, "--out", out, "--fresh",
-        "--once");
+    /* -q: the limit holds for the captured stderr file too. */
+    RUN(&p, &o, "run", "--target", TARGET, "--replay", RECORDING, "--out", out, "--fresh", "--once",
+        "-q");
     assert_int_equal(p.status, 4);
     assert_non_null(strstr(p.err, "not written"));
     assert_true(same_bytes(out, f->rig_copy));
