@@ -354,15 +354,22 @@ static void test_e2e_target_never_shown(void **state)
     assert_int_equal(access(out, F_OK), -1);
 }
 
+/* A new folder `name` holding a copy of the good rig as rig.yaml; its paths into dir and out. */
+static void folder_with_rig(char *dir, size_t dir_cap, char *out, size_t out_cap,
+                            const fixture_t *f, const char *name)
+{
+    snprintf(dir, dir_cap, "%s/%s", f->dir, name);
+    assert_int_equal(mkdir(dir, 0777), 0);
+    snprintf(out, out_cap, "%s/rig.yaml", dir);
+    copy_file(out, f->rig_copy);
+}
+
 /* An output folder the daemon may not write in: exit 4 at once, before any capture. */
 static void test_e2e_unwritable_folder(void **state)
 {
     fixture_t *f = *state;
     char dir[128], out[160];
-    snprintf(dir, sizeof dir, "%s/readonly", f->dir);
-    assert_int_equal(mkdir(dir, 0777), 0);
-    snprintf(out, sizeof out, "%s/rig.yaml", dir);
-    copy_file(out, f->rig_copy);
+    folder_with_rig(dir, sizeof dir, out, sizeof out, f, "readonly");
     assert_int_equal(chmod(dir, 0555), 0);
     spawn_opts_t o = {0};
     o.as_nobody = 1; /* root writes anywhere: run as nobody then */
@@ -380,10 +387,7 @@ static void test_e2e_write_fails_midway_keeps_old_file(void **state)
 {
     fixture_t *f = *state;
     char dir[128], out[160];
-    snprintf(dir, sizeof dir, "%s/limited", f->dir);
-    assert_int_equal(mkdir(dir, 0777), 0);
-    snprintf(out, sizeof out, "%s/rig.yaml", dir);
-    copy_file(out, f->rig_copy);
+    folder_with_rig(dir, sizeof dir, out, sizeof out, f, "limited");
     spawn_opts_t o = {0};
     o.fsize_limit = 1024;
     static proc_t p;
