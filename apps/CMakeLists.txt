@@ -26,11 +26,17 @@ add_executable(rigcal_cli
   rigcal/cmd_detect.c
   rigcal/cmd_calibrate.c
   rigcal/cmd_run.c
+  rigcal/cmd_export.c
 )
 rigcal_target_defaults(rigcal_cli)
 set_target_properties(rigcal_cli PROPERTIES OUTPUT_NAME rigcal)
 target_link_libraries(rigcal_cli PRIVATE rigcal rigcal_imageio rigcal_render PkgConfig::CJSON m)
 target_link_libraries(rigcal_cli PRIVATE rigcal_daemon)
+# rigcal record: the capture backends this build has.
+target_sources(rigcal_cli PRIVATE rigcal/cmd_record.c rigcal/record_loop.c)
+target_link_libraries(rigcal_cli PRIVATE rigcal_capture)
+target_compile_definitions(rigcal_cli PRIVATE $<$<BOOL:${RIGCAL_CAPTURE_V4L2}>:RIGCAL_HAVE_V4L2>
+                                              $<$<BOOL:${RIGCAL_CAPTURE_LIBCAMERA}>:RIGCAL_HAVE_LIBCAMERA>)
 install(TARGETS rigcal_cli RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 
 # The daemon's modules (`rigcal run`): capture, view selection and hints, drift, status, truth.

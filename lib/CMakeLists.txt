@@ -18,6 +18,9 @@ add_library(rigcal
   src/calib_solve.cpp
   src/calib_global.cpp
   src/rigwatch.c
+  src/rigfile.c
+  src/stereo_matrices.cpp
+  src/triangulate.c
 )
 add_library(rigcal::rigcal ALIAS rigcal)
 rigcal_target_defaults(rigcal)

@@ -26,3 +26,16 @@ target_compile_definitions(bench_daemon PRIVATE RIGCAL_FIXTURES="${RIGCAL_FIXTUR
 add_dependencies(bench_daemon rigcal_cli make_rig_recording)
 add_test(NAME bench_daemon_smoke COMMAND bench_daemon --quick)
 set_tests_properties(bench_daemon_smoke PROPERTIES LABELS "bench" TIMEOUT 900)
+# Triangulation: pairs per second per method (thread CPU time), 3-D error on rendered, detected pairs.
+add_executable(bench_triangulate bench_triangulate.c)
+rigcal_target_defaults(bench_triangulate)
+target_link_libraries(bench_triangulate PRIVATE rigcal rigcal_render m)
+add_test(NAME bench_triangulate_smoke COMMAND bench_triangulate --quick)
+set_tests_properties(bench_triangulate_smoke PROPERTIES LABELS "bench" TIMEOUT 600)
+# Capture: CPU time per 1280x960 frame from device buffer to grey view, per pixel layout.
+add_executable(bench_capture bench_capture.c)
+rigcal_target_defaults(bench_capture)
+target_include_directories(bench_capture PRIVATE ${PROJECT_SOURCE_DIR}/drivers/src)
+target_link_libraries(bench_capture PRIVATE rigcal_capture)
+add_test(NAME bench_capture_smoke COMMAND bench_capture --quick)
+set_tests_properties(bench_capture_smoke PROPERTIES LABELS "bench" TIMEOUT 600)
