@@ -72,9 +72,6 @@ if(RIGCAL_BUILD_APPS)
   endfunction()
   rigcal_cli_test(cli LIBS rigcal_imageio)
   rigcal_cli_test(cli_rig)
-  rigcal_add_test(cli LIBS rigcal_imageio)
-  target_compile_definitions(test_cli PRIVATE RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>")
-  add_dependencies(test_cli rigcal_cli)
   # rigcal record end to end (the CLI) and its loop (linked in, as the VM test does).
   rigcal_add_test(record LIBS rigcal_capture)
   target_sources(test_record PRIVATE ${PROJECT_SOURCE_DIR}/apps/rigcal/record_loop.c)
@@ -91,12 +88,15 @@ if(RIGCAL_BUILD_APPS)
   add_executable(test_daemon_e2e e2e/test_daemon_e2e.c)
   rigcal_target_defaults(test_daemon_e2e)
   target_link_libraries(test_daemon_e2e PRIVATE rigcal_daemon PkgConfig::CMOCKA m)
+  target_include_directories(test_daemon_e2e PRIVATE unit)
   target_compile_definitions(test_daemon_e2e PRIVATE RIGCAL_FIXTURES="${RIGCAL_FIXTURES}"
     RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>" MAKE_RIG_EXE="$<TARGET_FILE:make_rig_recording>"
     FIRMWARE_EXE="$<TARGET_FILE:rigcal_firmware_example>")
   add_dependencies(test_daemon_e2e rigcal_cli make_rig_recording rigcal_firmware_example)
-  add_test(NAME daemon_e2e COMMAND test_daemon_e2e)
-  set_tests_properties(daemon_e2e PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 900 LABELS "e2e")
+  if(NOT CMAKE_CROSSCOMPILING) # it execs rigcal itself, with rlimits and uids set in the child
+    add_test(NAME daemon_e2e COMMAND test_daemon_e2e)
+    set_tests_properties(daemon_e2e PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 900 LABELS "e2e")
+  endif()
 endif()
 
 # The installed package works for a consumer, by CMake package and by pkg-config. A sanitized

@@ -27,6 +27,7 @@
 
 #include "rigcal/rigfile.h"
 #include "rigtruth.h"
+#include "test_tmpdir.h"
 
 #define TARGET "agrid:9x6:25:7"
 #define RECORDING RIGCAL_FIXTURES "/rig"
@@ -177,8 +178,7 @@ static int setup(void **state)
     fixture_t *f = calloc(1, sizeof *f);
     if (!f)
         return -1;
-    snprintf(f->dir, sizeof f->dir, "/tmp/test_daemon_e2e_XXXXXX");
-    if (!mkdtemp(f->dir))
+    if (test_tmpdir_make(f->dir, sizeof f->dir, "daemon_e2e"))
         return -1;
     snprintf(f->rig, sizeof f->rig, "%s/rig.yaml", f->dir);
     snprintf(f->rig_copy, sizeof f->rig_copy, "%s/good-rig.yaml", f->dir);
@@ -195,10 +195,7 @@ static int setup(void **state)
 static int teardown(void **state)
 {
     fixture_t *f = *state;
-    char cmd[160];
-    snprintf(cmd, sizeof cmd, "rm -rf '%s'", f->dir);
-    if (system(cmd) != 0)
-        return -1;
+    test_tmpdir_remove(f->dir);
     free(f);
     return 0;
 }

@@ -20,6 +20,7 @@
 #include "rigcal/target.h"
 #include "rigtruth.h"
 #include "status.h"
+#include "test_tmpdir.h"
 #include "views.h"
 
 #define W 640
@@ -410,8 +411,8 @@ static void test_daemon_capture_replays_png_recording(void **state)
 static void test_daemon_capture_bad_png_frame_skipped(void **state)
 {
     (void)state;
-    char dir[] = "/tmp/test_daemon_rec_XXXXXX";
-    assert_non_null(mkdtemp(dir));
+    char dir[64];
+    assert_int_equal(test_tmpdir_make(dir, sizeof dir, "daemon_rec"), 0);
     rigcal_image_t a, b;
     assert_int_equal(rigcal_image_alloc(&a, 64, 48, RIGCAL_IMAGE_GREY8), RIGCAL_STATUS_OK);
     assert_int_equal(rigcal_image_alloc(&b, 32, 48, RIGCAL_IMAGE_GREY8), RIGCAL_STATUS_OK);
@@ -454,9 +455,7 @@ static void test_daemon_capture_bad_png_frame_skipped(void **state)
     daemon_capture_destroy(c);
     rigcal_image_free(&a);
     rigcal_image_free(&b);
-    char cmd[128];
-    snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);
-    assert_int_equal(system(cmd), 0);
+    test_tmpdir_remove(dir);
 
     p.replay = "/nonexistent/recording";
     assert_int_not_equal(daemon_capture_open(&c, &p, msg, sizeof msg), RIGCAL_STATUS_OK);

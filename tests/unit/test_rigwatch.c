@@ -18,6 +18,7 @@
 #include <unistd.h>
 
 #include "rigcal/rigfile.h"
+#include "test_tmpdir.h"
 
 typedef struct {
     char dir[64];
@@ -43,8 +44,7 @@ static int setup(void **state)
     fixture_t *f = calloc(1, sizeof *f);
     if (!f)
         return -1;
-    snprintf(f->dir, sizeof f->dir, "/tmp/test_rigwatch_XXXXXX");
-    if (!mkdtemp(f->dir))
+    if (test_tmpdir_make(f->dir, sizeof f->dir, "rigwatch"))
         return -1;
     snprintf(f->path, sizeof f->path, "%s/rig.yaml", f->dir);
     make_rig(&f->a, 120.0);
@@ -56,10 +56,7 @@ static int setup(void **state)
 static int teardown(void **state)
 {
     fixture_t *f = *state;
-    char cmd[160];
-    snprintf(cmd, sizeof cmd, "rm -rf '%s'", f->dir);
-    if (system(cmd) != 0)
-        return -1;
+    test_tmpdir_remove(f->dir);
     free(f);
     return 0;
 }

@@ -433,6 +433,8 @@ static void teardown(daemon_t *d)
 
 static void final_summary(daemon_t *d)
 {
+    if (d->have_rig && d->rig_from_file)
+        print_rig_summary(d, "rig in use (loaded from the rig file)");
     struct rusage ru;
     getrusage(RUSAGE_SELF, &ru);
     uint64_t pairs, unpaired, dropped;
