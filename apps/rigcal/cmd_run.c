@@ -55,6 +55,10 @@ static const char help[] =
     "\n"
     "calibration and watching:\n"
     "  --model NAME           pinhole, brown5 (default) or rational8\n"
+    "  --redetect N           rounds of detecting the kept views again with the fitted lenses\n"
+    "                         (true centres exact in undistorted coordinates) and refitting;\n"
+    "                         the views' pixels around the target are kept for it (default 2;\n"
+    "                         0: none; --keep-all never keeps pixels)\n"
     "  --fresh                calibrate anew even if RIG.yaml holds a rig\n"
     "  --once                 exit once the rig is written (no watching)\n"
     "  --drift-threshold PX   drift figure that flags the rig (default 0.15)\n"
@@ -110,6 +114,7 @@ enum {
     OPT_FOCAL_GUESS,
     OPT_KEEP_ALL,
     OPT_MODEL,
+    OPT_REDETECT,
     OPT_FRESH,
     OPT_ONCE,
     OPT_DRIFT_THRESHOLD,
@@ -140,6 +145,7 @@ static const struct option longopts[] = {
     {"focal-guess", required_argument, NULL, OPT_FOCAL_GUESS},
     {"keep-all", no_argument, NULL, OPT_KEEP_ALL},
     {"model", required_argument, NULL, OPT_MODEL},
+    {"redetect", required_argument, NULL, OPT_REDETECT},
     {"fresh", no_argument, NULL, OPT_FRESH},
     {"once", no_argument, NULL, OPT_ONCE},
     {"drift-threshold", required_argument, NULL, OPT_DRIFT_THRESHOLD},
@@ -293,6 +299,9 @@ static int run(int argc, char **argv)
                 return cli_error(CLI_EXIT_USAGE, CMD,
                                  "--model: unknown model '%s' (pinhole, brown5, rational8)",
                                  optarg);
+            break;
+        case OPT_REDETECT:
+            bad = cli_parse_int(&o.redetect, CMD, "--redetect", optarg, 0, 10);
             break;
         case OPT_FRESH:
             o.fresh = 1;

@@ -35,6 +35,7 @@ void daemon_options_init(daemon_options_t *o)
     o->recalibrate_on_drift = 1;
     o->reconnect_s = 30.0;
     o->log_level = RIGCAL_LOG_INFO;
+    o->redetect = 2;
 }
 
 typedef struct {
@@ -226,6 +227,50 @@ static void print_rig_summary(daemon_t *d, const char *what)
     fflush(stdout);
 }
 
+/* Detects every kept view again in its crops with the lenses of `rig` (a crop is its camera with
+ * the principal point moved by the crop's corner). Views whose two sides both come out with
+ * enough common circles get the new points. Returns how many views were redone. */
+static size_t redetect_views(daemon_t *d, const rigcal_rig_t *rig)
+{
+    size_t redone = 0;
+    for (size_t i = 0; i < d->views.n; i++) {
+        daemon_view_t *k = &d->views.views[i];
+        if (!k->crop[0].data || !k->crop[1].data)
+            continue;
+        daemon_side_t side[2];
+        for (int s = 0; s < 2; s++) {
+            rigcal_camera_t cam = s ? rig->right : rig->left;
+            cam.cx -= k->crop_x[s];
+            cam.cy -= k->crop_y[s];
+            cam.width = k->crop[s].width;
+            cam.height = k->crop[s].height;
+            if (detect_side(d, s, &k->crop[s], &cam, &side[s]) != RIGCAL_STATUS_OK)
+                side[s].n = 0;
+            for (size_t j = 0; j < side[s].n; j++) {
+                d->cpts[s][j].uv[0] += k->crop_x[s];
+                d->cpts[s][j].uv[1] += k->crop_y[s];
+            }
+        }
+        if (!daemon_views_seen(&d->views, side[0], side[1]) || side[0].n < k->n_left ||
+            side[1].n < k->n_right)
+            continue;
+        rigcal_calib_point_t *nl = realloc(k->left, side[0].n * sizeof *nl);
+        if (nl)
+            k->left = nl;
+        rigcal_calib_point_t *nr = realloc(k->right, side[1].n * sizeof *nr);
+        if (nr)
+            k->right = nr;
+        if (!nl || !nr)
+            continue;
+        memcpy(k->left, side[0].points, side[0].n * sizeof *k->left);
+        memcpy(k->right, side[1].points, side[1].n * sizeof *k->right);
+        k->n_left = side[0].n;
+        k->n_right = side[1].n;
+        redone++;
+    }
+    return redone;
+}
+
 /* Fits the rig from the kept views and writes it. Returns 0 on a written (or pending) rig. */
 static int calibrate_and_write(daemon_t *d, const char *why)
 {
@@ -240,6 +285,34 @@ static int calibrate_and_write(daemon_t *d, const char *why)
              d->views.n, d->o->capture.replay ? d->o->capture.replay : "live cameras");
     rigcal_status_t st = daemon_rig_calibrate(&rig, &info, &sum, d->views.views, d->views.n,
                                               d->width, d->height, d->o->model, source);
+    for (int round = 1; st == RIGCAL_STATUS_OK && round <= d->o->redetect; round++) {
+        /* The true centres of the first fit were found without a lens; with the fitted lenses
+         * they are exact in undistorted coordinates (as rigcal calibrate's rounds). */
+        size_t redone = redetect_views(d, &rig);
+        if (redone == 0)
+            break;
+        if (redone < d->views.n)
+            logf_(d, RIGCAL_LOG_WARN, "round %d: %zu of %zu views detected again", round, redone,
+                  d->views.n);
+        rigcal_rig_t rig2;
+        rigcal_rig_info_t info2;
+        daemon_rig_summary_t sum2;
+        rigcal_status_t s2 = daemon_rig_calibrate(&rig2, &info2, &sum2, d->views.views, d->views.n,
+                                                  d->width, d->height, d->o->model, source);
+        if (s2 != RIGCAL_STATUS_OK) {
+            logf_(d, RIGCAL_LOG_WARN, "round %d after detecting again: %s; keeping round %d", round,
+                  sum2.message, round - 1);
+            break;
+        }
+        logf_(d, RIGCAL_LOG_INFO,
+              "round %d (views detected again with the fitted lenses): "
+              "rms %.4f px (was %.4f)",
+              round, sum2.rms_px, sum.rms_px);
+        sum2.cpu_ms += sum.cpu_ms;
+        rig = rig2;
+        info = info2;
+        sum = sum2;
+    }
     if (st != RIGCAL_STATUS_OK) {
         set_error(d, "calibration failed: %s: %s", rigcal_status_name(st), sum.message);
         logf_(d, RIGCAL_LOG_ERROR, "%s", d->st.last_error);
@@ -567,9 +640,9 @@ int daemon_run(const daemon_options_t *o)
         rigcal_status_t sl = detect_side(d, 0, &pair.left, cl, &l);
         rigcal_status_t sr = detect_side(d, 1, &pair.right, cr, &r);
         double t1 = thread_ms();
-        daemon_capture_release(d->cap, &pair);
         d->st.pairs++;
         if (sl != RIGCAL_STATUS_OK || sr != RIGCAL_STATUS_OK) {
+            daemon_capture_release(d->cap, &pair);
             logf_(d, RIGCAL_LOG_WARN, "detection failed: %s",
                   rigcal_strerror(sl != RIGCAL_STATUS_OK ? sl : sr));
             continue;
@@ -579,6 +652,12 @@ int daemon_run(const daemon_options_t *o)
         rigcal_status_t so = watching ? daemon_views_track(&d->views, l, r)
                                       : daemon_views_offer(&d->views, &verdict, &tilt, &size, l, r,
                                                            pair.timestamp_ns);
+        if (verdict == DAEMON_OFFER_KEPT && d->o->redetect && !d->o->views.keep_all &&
+            daemon_views_keep_crops(&d->views, &pair.left, &pair.right) != RIGCAL_STATUS_OK)
+            logf_(d, RIGCAL_LOG_WARN,
+                  "no memory to keep the view's pixels: it will not be "
+                  "detected again with the fitted lenses");
+        daemon_capture_release(d->cap, &pair);
         if (so != RIGCAL_STATUS_OK) {
             set_error(d, "out of memory keeping a view");
             logf_(d, RIGCAL_LOG_ERROR, "%s", d->st.last_error);

@@ -36,6 +36,8 @@ typedef struct {
     size_t drift_window;       /* views in the drift median */
     int recalibrate_on_drift;  /* flagged drift starts a fresh collection */
     double reconnect_s;        /* give up on a lost camera after this long; <= 0: never */
+    int redetect;              /* rounds of detecting the kept views again with the fitted
+                                  lenses and refitting (0: none; never with views.keep_all) */
     rigcal_log_level_t log_level;
     /* Set by the signal handlers (cmd_run.c); read and cleared by the loop. */
     volatile sig_atomic_t *stop, *recalibrate, *dump;

@@ -61,6 +61,8 @@ static void free_views(daemon_views_t *v)
     for (size_t i = 0; i < v->n; i++) {
         free(v->views[i].left);
         free(v->views[i].right);
+        rigcal_image_free(&v->views[i].crop[0]);
+        rigcal_image_free(&v->views[i].crop[1]);
     }
     v->n = 0;
 }
@@ -301,6 +303,53 @@ static rigcal_status_t keep(daemon_views_t *v, daemon_side_t l, daemon_side_t r,
     v->size_seen[size] = 1;
     update_guess(v);
     return RIGCAL_STATUS_OK;
+}
+
+static rigcal_status_t crop_of(rigcal_image_t *out, int32_t *x0, int32_t *y0,
+                               const rigcal_image_t *img, const rigcal_calib_point_t *p, size_t n)
+{
+    double umin = INFINITY, umax = -INFINITY, vmin = INFINITY, vmax = -INFINITY;
+    for (size_t i = 0; i < n; i++) {
+        umin = fmin(umin, p[i].uv[0]);
+        umax = fmax(umax, p[i].uv[0]);
+        vmin = fmin(vmin, p[i].uv[1]);
+        vmax = fmax(vmax, p[i].uv[1]);
+    }
+    double mu = 0.25 * (umax - umin) + 16, mv = 0.25 * (vmax - vmin) + 16;
+    int32_t a = (int32_t)fmax(0, floor(umin - mu)), b = (int32_t)fmax(0, floor(vmin - mv));
+    int32_t c = (int32_t)fmin(img->width - 1, ceil(umax + mu));
+    int32_t d = (int32_t)fmin(img->height - 1, ceil(vmax + mv));
+    if (n == 0 || c <= a || d <= b)
+        return RIGCAL_STATUS_DEGENERATE;
+    rigcal_status_t st = rigcal_image_alloc(out, c - a + 1, d - b + 1, img->format);
+    if (st != RIGCAL_STATUS_OK)
+        return st;
+    out->bits = img->bits;
+    size_t bpp = rigcal_image_format_bytes(img->format);
+    for (int32_t y = b; y <= d; y++)
+        memcpy(rigcal_image_row(out, y - b),
+               (const uint8_t *)rigcal_image_row(img, y) + (size_t)a * bpp,
+               (size_t)out->width * bpp);
+    *x0 = a;
+    *y0 = b;
+    return RIGCAL_STATUS_OK;
+}
+
+rigcal_status_t daemon_views_keep_crops(daemon_views_t *v, const rigcal_image_t *left,
+                                        const rigcal_image_t *right)
+{
+    if (v->n == 0)
+        return RIGCAL_STATUS_INVAL;
+    daemon_view_t *k = &v->views[v->n - 1];
+    rigcal_status_t st =
+        crop_of(&k->crop[0], &k->crop_x[0], &k->crop_y[0], left, k->left, k->n_left);
+    if (st == RIGCAL_STATUS_OK)
+        st = crop_of(&k->crop[1], &k->crop_x[1], &k->crop_y[1], right, k->right, k->n_right);
+    if (st != RIGCAL_STATUS_OK) {
+        rigcal_image_free(&k->crop[0]);
+        rigcal_image_free(&k->crop[1]);
+    }
+    return st;
 }
 
 int daemon_views_seen(const daemon_views_t *v, daemon_side_t left, daemon_side_t right)

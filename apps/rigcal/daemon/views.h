@@ -9,6 +9,7 @@
 
 #include "rigcal/calib.h"
 #include "rigcal/camera.h"
+#include "rigcal/image.h"
 #include "rigcal/status.h"
 
 /* The coverage grid of each camera's image and the pose bins. */
@@ -66,12 +67,16 @@ typedef struct {
     size_t n;
 } daemon_side_t;
 
-/* A kept view: both sides' points (owned), its bins and when it was seen. */
+/* A kept view: both sides' points (owned), its bins and when it was seen, and (after
+ * daemon_views_keep_crops) the pixels around the target in each image, so the view can be
+ * detected again once a lens model is known. */
 typedef struct {
     rigcal_calib_point_t *left, *right;
     size_t n_left, n_right;
     int tilt, size;
     int64_t timestamp_ns;
+    rigcal_image_t crop[2];       /* owned; zeroed when not kept */
+    int32_t crop_x[2], crop_y[2]; /* the crops' top-left pixel in the full image */
 } daemon_view_t;
 
 typedef enum {
@@ -113,6 +118,12 @@ void daemon_views_free(daemon_views_t *v);
 /* Offers one pair's detections. `tilt`/`size` (may be NULL) receive its bins. NOMEM. */
 rigcal_status_t daemon_views_offer(daemon_views_t *v, daemon_offer_t *verdict, int *tilt, int *size,
                                    daemon_side_t left, daemon_side_t right, int64_t timestamp_ns);
+
+/* Keeps the pixels of the last kept view's two images around its target (the circles' bounding
+ * box grown by a quarter of its size and 16 px, clipped to the image). NOMEM (the view stays,
+ * without crops). */
+rigcal_status_t daemon_views_keep_crops(daemon_views_t *v, const rigcal_image_t *left,
+                                        const rigcal_image_t *right);
 
 /* Only follows the target for the stillness check (while a rig is watched). NOMEM. */
 rigcal_status_t daemon_views_track(daemon_views_t *v, daemon_side_t left, daemon_side_t right);
