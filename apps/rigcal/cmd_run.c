@@ -61,7 +61,7 @@ static const char help[] =
     "                         0: none; --keep-all never keeps pixels)\n"
     "  --fresh                calibrate anew even if RIG.yaml holds a rig\n"
     "  --once                 exit once the rig is written (no watching)\n"
-    "  --drift-threshold PX   drift figure that flags the rig (default 0.15)\n"
+    "  --drift-threshold PX   drift figure that flags the rig (default 0.1)\n"
     "  --drift-window N       live views in the drift median (default 5)\n"
     "  --no-recalibrate       report drift only; do not recalibrate\n"
     "  --reconnect-timeout S  give up when a camera stays gone this long (default 30; 0: never)\n"

@@ -82,13 +82,13 @@ static int calibrate(const char *exe, const char *rec, const char *out, const ch
              out, extra);
     static result_t r;
     if (run(&r, cmd) || r.status != 0) {
-        printf("  %-28s FAILED (exit %d)\n%s", label, r.status, r.out);
+        printf("  %-30s FAILED (exit %d)\n%s", label, r.status, r.out);
         return -1;
     }
     rigcal_rig_t rig;
     rigcal_file_error_t err;
     if (rigcal_rig_load(&rig, NULL, &err, out) != RIGCAL_STATUS_OK) {
-        printf("  %-28s rig does not load: %s\n", label, err.message);
+        printf("  %-30s rig does not load: %s\n", label, err.message);
         return -1;
     }
     daemon_rig_error_t e;
@@ -96,11 +96,11 @@ static int calibrate(const char *exe, const char *rec, const char *out, const ch
     double kept = field(r.out, "views kept ", "%lf");
     double pairs = field(r.out, "  frame pairs ", "%lf");
     double used = field(r.out, "pairs used ", "%lf");
-    printf("  %-28s %4.0f views (of %4.0f pairs, %3.0f used)  rotation %.5f deg  translation "
+    printf("  %-30s %4.0f views (of %4.0f pairs, %3.0f used)  rotation %.5f deg  translation "
            "%.4f mm  focal %.3f/%.3f px  rms %.4f px\n",
            label, kept, pairs, used, e.rotation_deg, e.translation_mm, e.focal_px[0], e.focal_px[1],
            rig.rms_px);
-    printf("  %-28s CPU per pair %.2f ms detection, %.2f ms loop; peak RSS %.1f MB; process "
+    printf("  %-30s CPU per pair %.2f ms detection, %.2f ms loop; peak RSS %.1f MB; process "
            "CPU %.1f s\n",
            "", field(r.out, "detection ", "%lf"), field(r.out, "whole loop ", "%lf"), r.max_rss_mb,
            r.cpu_s);
@@ -175,7 +175,8 @@ int main(int argc, char **argv)
            truth.fps);
     int rc = 0;
     rc |= calibrate(RIGCAL_EXE, rec, good, "", &truth, "views chosen by the daemon:");
-    rc |= calibrate(RIGCAL_EXE, rec, all, "--keep-all", &truth, "every frame seen in both:");
+    rc |= calibrate(RIGCAL_EXE, rec, all, "--redetect 0", &truth, "same, no re-detection:");
+    rc |= calibrate(RIGCAL_EXE, rec, all, "--keep-all", &truth, "every frame (no re-detection):");
     printf("bench_daemon: drift (rig perturbed, replayed against the same recording)\n");
     for (int axis = 0; axis < 3 && rc == 0; axis++)
         rc |= drift(RIGCAL_EXE, rec, good, dir, axis);
@@ -204,7 +205,8 @@ int main(int argc, char **argv)
         snprintf(out, sizeof out, "%s/big.yaml", dir);
         rc |= calibrate(RIGCAL_EXE, big, out, "", &bt, "views chosen by the daemon:");
         snprintf(out, sizeof out, "%s/big-all.yaml", dir);
-        rc |= calibrate(RIGCAL_EXE, big, out, "--keep-all", &bt, "every frame seen in both:");
+        rc |= calibrate(RIGCAL_EXE, big, out, "--redetect 0", &bt, "same, no re-detection:");
+        rc |= calibrate(RIGCAL_EXE, big, out, "--keep-all", &bt, "every frame (no re-detection):");
     }
     char cmd[128];
     snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);

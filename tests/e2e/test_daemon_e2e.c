@@ -224,10 +224,10 @@ static void test_e2e_replay_writes_rig_close_to_truth(void **state)
     daemon_rig_error(&e, &f->truth, &rig.left, &rig.right, rig.rt_right_left);
     print_message("rotation %.5f deg, translation %.4f mm, focal %.3f/%.3f px (%.1f s)\n",
                   e.rotation_deg, e.translation_mm, e.focal_px[0], e.focal_px[1], f->run_seconds);
-    /* 640x480 noisy renders: the stereo issue's 1280x960 figures (0.003 deg, 0.01 mm) scale by
-     * the pixel size; allow 0.02 deg and 0.2 mm. */
-    assert_true(e.rotation_deg < 0.02);
-    assert_true(e.translation_mm < 0.2);
+    /* About three times the fit's own 1-sigma on this recording (0.0049 deg, 0.020 mm: 10 views
+     * of 640x480 renders); the replay and the fit are deterministic. */
+    assert_true(e.rotation_deg < 0.015);
+    assert_true(e.translation_mm < 0.06);
     static char st[4096];
     slurp(st, sizeof st, status_file);
     assert_non_null(strstr(st, "state=stopped"));
@@ -286,7 +286,7 @@ static void test_e2e_drift_of_a_tenth_of_a_degree_flagged(void **state)
     load_ok(&fixed, knocked);
     daemon_rig_error_t e;
     daemon_rig_error(&e, &f->truth, &fixed.left, &fixed.right, fixed.rt_right_left);
-    assert_true(e.rotation_deg < 0.02);
+    assert_true(e.rotation_deg < 0.015);
 }
 
 /* A recording folder holding the first `pairs` pairs of the bundled one (frames linked). */

@@ -30,7 +30,7 @@ void daemon_options_init(daemon_options_t *o)
     daemon_capture_params_init(&o->capture);
     daemon_views_params_init(&o->views);
     o->model = RIGCAL_MODEL_BROWN5;
-    o->drift_threshold_px = 0.15;
+    o->drift_threshold_px = 0.1;
     o->drift_window = 5;
     o->recalibrate_on_drift = 1;
     o->reconnect_s = 30.0;
