@@ -43,6 +43,11 @@ rigcal_status_t daemon_decode_frame(void *user, const char *path, rigcal_image_t
 
 static rigcal_status_t create_sources(daemon_capture_t *c, char *msg, size_t msg_size)
 {
+    /* A source's problems come back as statuses with rigcal_source_error, which the daemon
+     * reports with context: its own log lines are for debugging only. */
+    rigcal_log_t source_log = c->params.log;
+    if (source_log.max_level < RIGCAL_LOG_DEBUG)
+        memset(&source_log, 0, sizeof source_log);
     for (int side = 0; side < 2; side++) {
         rigcal_status_t st;
         if (c->replay) {
@@ -50,7 +55,7 @@ static rigcal_status_t create_sources(daemon_capture_t *c, char *msg, size_t msg
             rigcal_replay_params_init(&rp);
             rp.camera = side;
             rp.paced = c->params.paced;
-            rp.log = c->params.log;
+            rp.log = source_log;
             rp.decode = daemon_decode_frame;
             st = rigcal_replay_source_create(&c->src[side], c->replay, &rp);
         } else {
@@ -58,7 +63,7 @@ static rigcal_status_t create_sources(daemon_capture_t *c, char *msg, size_t msg
             rigcal_v4l2_params_t vp;
             rigcal_v4l2_params_init(&vp);
             vp.camera = side;
-            vp.log = c->params.log;
+            vp.log = source_log;
             st = rigcal_v4l2_source_create(&c->src[side], side ? c->right_device : c->left_device,
                                            &vp);
 #else

@@ -449,10 +449,8 @@ static int setup(daemon_t *d, char *msg, size_t msg_size)
         }
     }
     daemon_capture_params_t cp = o->capture;
-    if (o->log_level >= RIGCAL_LOG_DEBUG)
-        cp.log = (rigcal_log_t){lib_log, d, RIGCAL_LOG_DEBUG};
-    else
-        cp.log = (rigcal_log_t){lib_log, d, RIGCAL_LOG_WARN};
+    cp.log = (rigcal_log_t){lib_log, d,
+                            o->log_level >= RIGCAL_LOG_DEBUG ? RIGCAL_LOG_DEBUG : RIGCAL_LOG_WARN};
     rigcal_status_t st = daemon_capture_open(&d->cap, &cp, msg, msg_size);
     if (st != RIGCAL_STATUS_OK)
         return st == RIGCAL_STATUS_NOMEM ? DAEMON_EXIT_FAILURE : DAEMON_EXIT_INPUT;
