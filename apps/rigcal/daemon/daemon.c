@@ -459,6 +459,7 @@ static int setup(daemon_t *d, char *msg, size_t msg_size)
         snprintf(msg, msg_size, "bad view-selection settings");
         return DAEMON_EXIT_USAGE;
     }
+    d->st.wanted = d->views.params.wanted;
     daemon_drift_init(&d->drift, o->drift_window, o->drift_threshold_px);
     d->st.drift_threshold_px = o->drift_threshold_px;
 
