@@ -162,6 +162,18 @@ static size_t new_cells(const daemon_views_t *v, int cam, daemon_side_t s)
     return n;
 }
 
+/* umin, vmin, umax, vmax of the points' image positions. */
+static void bounding_box(double box[4], const rigcal_calib_point_t *p, size_t n)
+{
+    box[0] = box[1] = INFINITY;
+    box[2] = box[3] = -INFINITY;
+    for (size_t i = 0; i < n; i++)
+        for (int k = 0; k < 2; k++) {
+            box[k] = fmin(box[k], p[i].uv[k]);
+            box[2 + k] = fmax(box[2 + k], p[i].uv[k]);
+        }
+}
+
 rigcal_status_t daemon_views_bins(int *tilt, int *size, const rigcal_camera_t *camera,
                                   const rigcal_calib_point_t *points, size_t n)
 {
@@ -169,14 +181,9 @@ rigcal_status_t daemon_views_bins(int *tilt, int *size, const rigcal_camera_t *c
     *size = DAEMON_SIZE_FAR;
     if (n < 4)
         return RIGCAL_STATUS_DEGENERATE;
-    double umin = INFINITY, umax = -INFINITY, vmin = INFINITY, vmax = -INFINITY;
-    for (size_t i = 0; i < n; i++) {
-        umin = fmin(umin, points[i].uv[0]);
-        umax = fmax(umax, points[i].uv[0]);
-        vmin = fmin(vmin, points[i].uv[1]);
-        vmax = fmax(vmax, points[i].uv[1]);
-    }
-    double rel = hypot(umax - umin, vmax - vmin) / hypot(camera->width, camera->height);
+    double box[4];
+    bounding_box(box, points, n);
+    double rel = hypot(box[2] - box[0], box[3] - box[1]) / hypot(camera->width, camera->height);
     *size = rel < 0.3 ? DAEMON_SIZE_FAR : rel < 0.45 ? DAEMON_SIZE_MIDDLE : DAEMON_SIZE_CLOSE;
     double rt[6];
     rigcal_status_t st = rigcal_calib_pose(rt, NULL, camera, points, n);
@@ -308,13 +315,9 @@ static rigcal_status_t keep(daemon_views_t *v, daemon_side_t l, daemon_side_t r,
 static rigcal_status_t crop_of(rigcal_image_t *out, int32_t *x0, int32_t *y0,
                                const rigcal_image_t *img, const rigcal_calib_point_t *p, size_t n)
 {
-    double umin = INFINITY, umax = -INFINITY, vmin = INFINITY, vmax = -INFINITY;
-    for (size_t i = 0; i < n; i++) {
-        umin = fmin(umin, p[i].uv[0]);
-        umax = fmax(umax, p[i].uv[0]);
-        vmin = fmin(vmin, p[i].uv[1]);
-        vmax = fmax(vmax, p[i].uv[1]);
-    }
+    double box[4];
+    bounding_box(box, p, n);
+    double umin = box[0], vmin = box[1], umax = box[2], vmax = box[3];
     double mu = 0.25 * (umax - umin) + 16, mv = 0.25 * (vmax - vmin) + 16;
     int32_t a = (int32_t)fmax(0, floor(umin - mu)), b = (int32_t)fmax(0, floor(vmin - mv));
     int32_t c = (int32_t)fmin(img->width - 1, ceil(umax + mu));
