@@ -78,6 +78,7 @@ if(RIGCAL_BUILD_APPS)
   target_include_directories(test_record PRIVATE ${PROJECT_SOURCE_DIR}/apps/rigcal)
   target_compile_definitions(test_record PRIVATE RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>")
   add_dependencies(test_record rigcal_cli)
+  rigcal_cli_test(cli_triangulate)
   add_subdirectory(bench)
   # The generator of tests/fixtures/rig/ and of larger rendered rig recordings.
   add_executable(make_rig_recording fixtures/rig/make_rig_recording.c)
