@@ -58,5 +58,6 @@ extern const cli_command_t cli_cmd_run;
 extern const cli_command_t cli_cmd_export;
 extern const cli_command_t cli_cmd_record;
 extern const cli_command_t cli_cmd_triangulate;
+extern const cli_command_t cli_cmd_validate;
 
 #endif
