@@ -17,6 +17,7 @@ add_library(rigcal
   src/calib_geom.cpp
   src/calib_solve.cpp
   src/calib_global.cpp
+  src/rigwatch.c
   src/rigfile.c
   src/stereo_matrices.cpp
   src/triangulate.c

@@ -36,6 +36,7 @@ if(RIGCAL_BUILD_APPS) # the photos are decoded by the apps' image reader
   rigcal_add_test(real LIBS rigcal_imageio LABELS real)
 endif()
 rigcal_add_test(rigfile)
+rigcal_add_test(rigwatch)
 rigcal_add_test(rig)
 rigcal_add_test(calib)
 rigcal_add_test(triangulate)
@@ -82,6 +83,24 @@ if(RIGCAL_BUILD_APPS)
   # rigcal validate's Monte Carlo and the rendered wide-angle set: minutes under a sanitizer.
   set_tests_properties(cli PROPERTIES TIMEOUT 900)
   add_subdirectory(bench)
+  # The generator of tests/fixtures/rig/ and of larger rendered rig recordings.
+  add_executable(make_rig_recording fixtures/rig/make_rig_recording.c)
+  rigcal_target_defaults(make_rig_recording)
+  target_link_libraries(make_rig_recording PRIVATE rigcal_daemon rigcal_render rigcal_imageio m)
+  rigcal_add_test(daemon LIBS rigcal_daemon)
+  # End to end: `rigcal run` on the bundled recording, its faults, signals and SIGKILL.
+  add_executable(test_daemon_e2e e2e/test_daemon_e2e.c)
+  rigcal_target_defaults(test_daemon_e2e)
+  target_link_libraries(test_daemon_e2e PRIVATE rigcal_daemon PkgConfig::CMOCKA m)
+  target_include_directories(test_daemon_e2e PRIVATE unit)
+  target_compile_definitions(test_daemon_e2e PRIVATE RIGCAL_FIXTURES="${RIGCAL_FIXTURES}"
+    RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>" MAKE_RIG_EXE="$<TARGET_FILE:make_rig_recording>"
+    FIRMWARE_EXE="$<TARGET_FILE:rigcal_firmware_example>")
+  add_dependencies(test_daemon_e2e rigcal_cli make_rig_recording rigcal_firmware_example)
+  if(NOT CMAKE_CROSSCOMPILING) # it execs rigcal itself, with rlimits and uids set in the child
+    add_test(NAME daemon_e2e COMMAND test_daemon_e2e)
+    set_tests_properties(daemon_e2e PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 900 LABELS "e2e")
+  endif()
 endif()
 
 # The installed package works for a consumer, by CMake package and by pkg-config. A sanitized

@@ -9,6 +9,7 @@ static const cli_command_t *const commands[] = {
     &cli_cmd_detect,
     &cli_cmd_calibrate,
     &cli_cmd_render,
+    &cli_cmd_run,
     &cli_cmd_export,
     &cli_cmd_stereo,
     &cli_cmd_record,
