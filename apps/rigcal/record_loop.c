@@ -149,7 +149,7 @@ static rigcal_status_t run_pairs(rigcal_source_t *l, rigcal_source_t *rt, rigcal
         return fail(r, st, -1, "sync", "bad pairing parameters");
     int64_t t0 = now_ns(), last = t0;
     while (st == RIGCAL_STATUS_OK && !done(p, r, r->pairs, t0)) {
-        rigcal_stereo_pair_t pair;
+        rigcal_frame_pair_t pair;
         rigcal_status_t got = rigcal_sync_next(sync, &pair, SLICE_MS);
         if (got == RIGCAL_STATUS_TIMEOUT) {
             if (now_ns() - last > (int64_t)p->idle_timeout_ms * 1000000)

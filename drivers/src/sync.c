@@ -94,7 +94,7 @@ static int compare(const rigcal_sync_t *s, const rigcal_frame_t *l, const rigcal
     return 0;
 }
 
-rigcal_status_t rigcal_sync_next(rigcal_sync_t *sync, rigcal_stereo_pair_t *pair, int timeout_ms)
+rigcal_status_t rigcal_sync_next(rigcal_sync_t *sync, rigcal_frame_pair_t *pair, int timeout_ms)
 {
     if (!sync || !pair)
         return RIGCAL_STATUS_INVAL;
@@ -140,7 +140,7 @@ rigcal_status_t rigcal_sync_next(rigcal_sync_t *sync, rigcal_stereo_pair_t *pair
     }
 }
 
-rigcal_status_t rigcal_sync_release(rigcal_sync_t *sync, const rigcal_stereo_pair_t *pair)
+rigcal_status_t rigcal_sync_release(rigcal_sync_t *sync, const rigcal_frame_pair_t *pair)
 {
     if (!sync || !pair)
         return RIGCAL_STATUS_INVAL;

@@ -131,7 +131,7 @@ static void run_sync(const fixture_t *f, const rigcal_sync_params_t *sp, outcome
     rigcal_source_t *r = open_side(f->rec, 1, 0.05, 2000000, 12, RIGCAL_CAPTURE_TS_UNKNOWN);
     rigcal_sync_t *sync;
     assert_int_equal(rigcal_sync_create(&sync, l, r, sp), RIGCAL_STATUS_OK);
-    rigcal_stereo_pair_t pair;
+    rigcal_frame_pair_t pair;
     rigcal_status_t st;
     while ((st = rigcal_sync_next(sync, &pair, 0)) == RIGCAL_STATUS_OK) {
         uint32_t li = frame_index(&pair.left), ri = frame_index(&pair.right);
@@ -244,7 +244,7 @@ static void test_sync_timestamp_offset_is_taken_out(void **state)
         rigcal_source_t *r = open_side(f->rec, 1, 0, 0, 1, RIGCAL_CAPTURE_TS_UNKNOWN);
         rigcal_sync_t *sync;
         assert_int_equal(rigcal_sync_create(&sync, l, r, &sp), RIGCAL_STATUS_OK);
-        rigcal_stereo_pair_t pair;
+        rigcal_frame_pair_t pair;
         int pairs = 0;
         while (rigcal_sync_next(sync, &pair, 0) == RIGCAL_STATUS_OK) {
             assert_int_equal(frame_index(&pair.left), frame_index(&pair.right));
@@ -288,7 +288,7 @@ static void test_sync_warns_when_timestamp_sources_disagree(void **state)
         rigcal_sync_t *sync;
         assert_int_equal(rigcal_sync_create(&sync, l, r, &sp), RIGCAL_STATUS_OK);
         for (int i = 0; i < 10; i++) {
-            rigcal_stereo_pair_t pair;
+            rigcal_frame_pair_t pair;
             assert_int_equal(rigcal_sync_next(sync, &pair, 0), RIGCAL_STATUS_OK);
             assert_int_equal(frame_index(&pair.left), (uint32_t)i);
             assert_int_equal(rigcal_sync_release(sync, &pair), RIGCAL_STATUS_OK);
@@ -334,7 +334,7 @@ static void test_sync_passes_stream_errors_and_goes_on(void **state)
     r = open_side(dir, 1, 0, 0, 1, RIGCAL_CAPTURE_TS_UNKNOWN);
     rigcal_sync_t *sync;
     assert_int_equal(rigcal_sync_create(&sync, l, r, &sp), RIGCAL_STATUS_OK);
-    rigcal_stereo_pair_t pair;
+    rigcal_frame_pair_t pair;
     int seen_error = 0;
     uint32_t lefts[8];
     int n = 0;

@@ -154,7 +154,7 @@ static void test_vm_stereo_pairs(const char *left_dev, const char *right_dev)
         CHECK(rigcal_sync_create(&sync, l, r, &sp) == RIGCAL_STATUS_OK, "sync");
         int pairs = 0;
         for (int i = 0; i < 30; i++) {
-            rigcal_stereo_pair_t pair;
+            rigcal_frame_pair_t pair;
             rigcal_status_t st = rigcal_sync_next(sync, &pair, 3000);
             CHECK(st == RIGCAL_STATUS_OK, "pair %d: %s", i, rigcal_status_name(st));
             if (st != RIGCAL_STATUS_OK)
@@ -346,7 +346,7 @@ static void test_vm_record_stereo_then_replay(const char *left_dev, const char *
         rigcal_sync_t *sync;
         int pairs = 0;
         if (rigcal_sync_create(&sync, rep[0], rep[1], &sp) == RIGCAL_STATUS_OK) {
-            rigcal_stereo_pair_t pair;
+            rigcal_frame_pair_t pair;
             while (rigcal_sync_next(sync, &pair, 0) == RIGCAL_STATUS_OK) {
                 pairs++;
                 rigcal_sync_release(sync, &pair);

@@ -1,7 +1,5 @@
 /* SPDX-License-Identifier: MIT */
-/* The daemon's cameras: two V4L2 nodes or a replayed recording, paired by rigcal_sync. This is
- * the only daemon module that includes rigcal/sync.h (its rigcal_stereo_pair_t is not stereo.h's).
- */
+/* The daemon's cameras: two V4L2 nodes or a replayed recording, paired by rigcal_sync. */
 #include "capture.h"
 
 #include <stdio.h>
@@ -21,7 +19,7 @@ struct daemon_capture {
     char *left_device, *right_device, *replay;
     rigcal_source_t *src[2];
     rigcal_sync_t *sync;
-    rigcal_stereo_pair_t held;
+    rigcal_frame_pair_t held;
     int holding;
     int ended;
     int32_t width, height;
@@ -191,7 +189,7 @@ rigcal_status_t daemon_capture_next(daemon_capture_t *c, daemon_pair_t *pair, in
     msg[0] = '\0';
     if (!c->sync)
         return RIGCAL_STATUS_NODEV;
-    rigcal_stereo_pair_t sp;
+    rigcal_frame_pair_t sp;
     rigcal_status_t st = rigcal_sync_next(c->sync, &sp, timeout_ms);
     if (st == RIGCAL_STATUS_NODEV) {
         /* Which side ended: for a recording that is its end, for cameras an unplugged device. */

@@ -46,7 +46,7 @@ typedef struct {
     rigcal_frame_t left;
     rigcal_frame_t right;
     int64_t skew_ns; /* right.timestamp_ns - left.timestamp_ns - timestamp_offset_ns */
-} rigcal_stereo_pair_t;
+} rigcal_frame_pair_t;
 
 /* Counts since create. Skew statistics are over the pairs' skew_ns. */
 typedef struct {
@@ -72,12 +72,12 @@ RIGCAL_API rigcal_status_t rigcal_sync_create(rigcal_sync_t **out, rigcal_source
  * Returns OK with `pair` filled; TIMEOUT; or a status from either source's dequeue (FORMAT and
  * others that let the stream go on: call again; NODEV: that source has ended or failed). On any
  * failure `pair` is untouched. */
-RIGCAL_API rigcal_status_t rigcal_sync_next(rigcal_sync_t *sync, rigcal_stereo_pair_t *pair,
+RIGCAL_API rigcal_status_t rigcal_sync_next(rigcal_sync_t *sync, rigcal_frame_pair_t *pair,
                                             int timeout_ms);
 
 /* Requeues both frames of `pair` to their sources. Returns the first failing requeue status. */
 RIGCAL_API rigcal_status_t rigcal_sync_release(rigcal_sync_t *sync,
-                                               const rigcal_stereo_pair_t *pair);
+                                               const rigcal_frame_pair_t *pair);
 
 /* Copies the statistics so far. */
 RIGCAL_API void rigcal_sync_stats(const rigcal_sync_t *sync, rigcal_sync_stats_t *stats);
