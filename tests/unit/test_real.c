@@ -321,13 +321,7 @@ static void run_set(const rset_t *set)
                "to OpenCV's): RMS %.3f px, max %.3f px",
                sqrt(rs.err2_half / (double)rs.labelled_points), rs.max_half);
     printf("\n");
-    assert_int_equal(rs.failed_read, 0);
-    assert_int_equal(rs.images, set->images);
-    assert_int_equal(rs.mislabels, 0);
-    if (set->expect_found >= 0)
-        assert_int_equal(rs.found, set->expect_found);
-    if (set->expect_identified >= 0)
-        assert_int_equal(rs.found + rs.partial, set->expect_identified);
+    /* freed first: a failed check leaves the function */
     for (size_t i = 0; i < ni; i++)
         free(names[i]);
     free(pts);
@@ -335,6 +329,13 @@ static void run_set(const rset_t *set)
     free(perm0);
     rigcal_detector_destroy(det);
     rigcal_target_destroy(target);
+    assert_int_equal(rs.failed_read, 0);
+    assert_int_equal(rs.images, set->images);
+    assert_int_equal(rs.mislabels, 0);
+    if (set->expect_found >= 0)
+        assert_int_equal(rs.found, set->expect_found);
+    if (set->expect_identified >= 0)
+        assert_int_equal(rs.found + rs.partial, set->expect_identified);
 }
 
 static void test_real_set(void **state)
