@@ -252,24 +252,129 @@ static void newton_step(double p[2], const distortion_t *d, const double target[
     p[1] -= idet * (-d->d_xy[2] * ex + d->d_xy[0] * ey);
 }
 
-static double residual(const distortion_t *d, const double target[2])
+/* The squared distance of the re-distorted point from the target: compared against the squared
+ * tolerance, which saves hypot's cost and gives the same decisions (residuals here are far from
+ * underflow and overflow). */
+static double residual2(const distortion_t *d, const double target[2])
 {
-    return hypot(d->xy[0] - target[0], d->xy[1] - target[1]);
+    double ex = d->xy[0] - target[0], ey = d->xy[1] - target[1];
+    return ex * ex + ey * ey;
+}
+
+/* distort_eval without the coefficient derivatives, for the Newton iteration. With `rational`
+ * 0 (k4 = k5 = k6 = 0, every brown5 camera) the denominator is exactly 1 and its division and
+ * check are skipped: the same values bit for bit, as a / 1 = a and da - radial * 0 = da. */
+static inline rigcal_status_t distort_newton(distortion_t *out, const double k[NDIST], int rational,
+                                             double x, double y)
+{
+    if (rational)
+        return distort_eval(out, NULL, k, x, y);
+    double r2 = x * x + y * y;
+    double radial = 1 + r2 * (k[K1] + r2 * (k[K2] + r2 * k[K3]));
+    double dradial = k[K1] + r2 * (2 * k[K2] + 3 * r2 * k[K3]);
+    double xy = x * y;
+    out->xy[0] = x * radial + 2 * k[P1] * xy + k[P2] * (r2 + 2 * x * x);
+    out->xy[1] = y * radial + k[P1] * (r2 + 2 * y * y) + 2 * k[P2] * xy;
+    out->d_xy[0] = radial + 2 * x * x * dradial + 2 * k[P1] * y + 6 * k[P2] * x;
+    out->d_xy[1] = 2 * xy * dradial + 2 * k[P1] * x + 2 * k[P2] * y;
+    out->d_xy[2] = out->d_xy[1];
+    out->d_xy[3] = radial + 2 * y * y * dradial + 6 * k[P1] * y + 2 * k[P2] * x;
+    out->radial = radial;
+    out->slope = radial + 2 * r2 * dradial;
+    return RIGCAL_STATUS_OK;
+}
+
+/* Radial-only brown5 (p1 = p2 = 0, no denominator): along the ray through the target the map is
+ * the odd polynomial f(r) = r + k1 r^3 + k2 r^5 + k3 r^7, and Newton's method in the plane from
+ * the target reduces exactly to Newton's method on f(r) = rho, rho = |target|, from r = rho.
+ * This finds the same root from a much closer start: the series inverse of f (r = rho (1 + b1 s +
+ * b2 s^2 + b3 s^3 + b4 s^4), s = rho^2, as in Drap & Lefevre 2016) polished by cheap 1-D Newton
+ * steps. The start is used only where it is certified to give the root the iteration from the
+ * target converges to: on the interval I between rho and the root r*, f' > 0 (checked at both ends;
+ * f' is monotone on I because f'' keeps its sign there) and f'' has the sign that makes Newton from
+ * rho converge monotonically to r* (f concave when rho < r*, convex when rho > r*: Fourier's
+ * condition), so r* is the only root in I and the iteration from rho never leaves I. Returns 1 and
+ * the start in `q`, or 0 where that cannot be certified (the caller then starts at the target, as
+ * before: past the fold-over, for instance). */
+#define RADIAL_START_STEPS 6
+#define RADIAL_SLOPE_MIN 1e-2
+
+static int radial_start(double q[2], const double k[NDIST], const double target[2])
+{
+    double s0 = target[0] * target[0] + target[1] * target[1];
+    double k1 = k[K1], k2 = k[K2], k3 = k[K3], k11 = k1 * k1;
+    if (!(s0 > 0) || !isfinite(s0) || (k1 == 0 && k2 == 0 && k3 == 0))
+        return 0;
+    double b1 = -k1, b2 = 3 * k11 - k2, b3 = -12 * k11 * k1 + 8 * k1 * k2 - k3;
+    double b4 = 5 * (11 * k11 * k11 - 11 * k11 * k2 + 2 * k1 * k3 + k2 * k2);
+    /* The unknown is the scale l = r / rho, so no square root is needed: h(l) = l radial(l^2 s0)
+     * - 1 = 0, solved by Halley's method (cubic convergence) from the series. */
+    double l = 1 + s0 * (b1 + s0 * (b2 + s0 * (b3 + s0 * b4)));
+    int converged = 0;
+    for (int i = 0; i < RADIAL_START_STEPS && !converged; ++i) {
+        double u = l * l * s0;
+        double radial = 1 + u * (k1 + u * (k2 + u * k3));
+        double d1 = k1 + u * (2 * k2 + u * 3 * k3); /* d radial / d u */
+        double d2 = 2 * k2 + u * 6 * k3;            /* d^2 radial / d u^2 */
+        double h = l * radial - 1, h1 = radial + 2 * u * d1;
+        double h2 = 2 * l * s0 * (3 * d1 + 2 * u * d2);
+        if (!(h1 > RADIAL_SLOPE_MIN) || !(l > 0))
+            return 0;
+        double den = h1 * h1 - 0.5 * h * h2;
+        if (!(den > 0))
+            return 0;
+        double dl = h * h1 / den;
+        l -= dl;
+        converged = fabs(dl) <= 1e-9 * l;
+    }
+    if (!converged || !isfinite(l) || !(l > 0))
+        return 0;
+    /* The certificate on I = [lo, hi] in s = r^2: f'(s) = 1 + 3 k1 s + 5 k2 s^2 + 7 k3 s^3,
+     * f'' = r g(s) with g(s) = 6 k1 + 20 k2 s + 42 k3 s^2, monotone on I when g'(s) = 20 k2 +
+     * 84 k3 s does not change sign there. Also the radial factor at rho must be positive (then it
+     * is on all of I, so the Jacobian, with eigenvalues radial and f', stays regular). */
+    double s1 = l * l * s0, lo = s0 < s1 ? s0 : s1, hi = s0 < s1 ? s1 : s0;
+    double fp_lo = 1 + lo * (3 * k1 + lo * (5 * k2 + lo * 7 * k3));
+    double fp_hi = 1 + hi * (3 * k1 + hi * (5 * k2 + hi * 7 * k3));
+    double g_lo = 6 * k1 + lo * (20 * k2 + lo * 42 * k3);
+    double g_hi = 6 * k1 + hi * (20 * k2 + hi * 42 * k3);
+    double gp_lo = 20 * k2 + 84 * k3 * lo, gp_hi = 20 * k2 + 84 * k3 * hi;
+    double radial0 = 1 + s0 * (k1 + s0 * (k2 + s0 * k3));
+    if (!(fp_lo > RADIAL_SLOPE_MIN) || !(fp_hi > RADIAL_SLOPE_MIN) || !(radial0 > 0) ||
+        !(gp_lo * gp_hi >= 0))
+        return 0;
+    if (s0 < s1 ? !(g_lo <= 0 && g_hi <= 0) : !(g_lo >= 0 && g_hi >= 0))
+        return 0;
+    q[0] = target[0] * l;
+    q[1] = target[1] * l;
+    return 1;
 }
 
 /* Inverts the distortion by Newton's method from the distorted point itself (close for the
  * moderate distortion of real lenses). `out` (may be NULL) receives the distortion evaluated at
- * the solution, whose Jacobian the caller may invert. */
-static rigcal_status_t undistort_core(double p[2], distortion_t *out, const double k[NDIST],
-                                      const double target[2])
+ * the solution, whose Jacobian the caller may invert. Inlined into undistort_core with `rational`
+ * constant, so each case gets its own loop. */
+static inline rigcal_status_t undistort_newton(double p[2], distortion_t *out,
+                                               const double k[NDIST], int rational,
+                                               const double target[2])
 {
+    const double tol2 = UNDISTORT_TOL * UNDISTORT_TOL;
     distortion_t d;
-    double q[2] = {target[0], target[1]};
+    double q[2] = {target[0], target[1]}, e2;
     int steps = 0;
+    /* From a certified radial start the residual is usually at rounding level already, where the
+     * polishing step below cannot help; elsewhere it runs whenever the residual is not 0, as
+     * before. */
+    double polish_below = 0;
+    if (!rational && k[P1] == 0 && k[P2] == 0 && radial_start(q, k, target)) {
+        double rounding = 4 * DBL_EPSILON * (1 + fabs(target[0]) + fabs(target[1]));
+        polish_below = rounding * rounding;
+    }
     for (;;) {
-        if (distort_eval(&d, NULL, k, q[0], q[1]) != RIGCAL_STATUS_OK)
+        if (distort_newton(&d, k, rational, q[0], q[1]) != RIGCAL_STATUS_OK)
             return RIGCAL_STATUS_NOCONVERGE;
-        if (residual(&d, target) <= UNDISTORT_TOL)
+        e2 = residual2(&d, target);
+        if (e2 <= tol2)
             break;
         if (steps == UNDISTORT_MAX_STEPS || !det2_is_regular(d.d_xy))
             return RIGCAL_STATUS_NOCONVERGE;
@@ -281,12 +386,12 @@ static rigcal_status_t undistort_core(double p[2], distortion_t *out, const doub
     /* Newton converges quadratically, so one more step from within 1e-12 lands at rounding level;
      * that keeps pixel round trips near 1e-13 px instead of up to f * 1e-12. Kept only if better.
      */
-    if (steps < UNDISTORT_MAX_STEPS && residual(&d, target) > 0 && det2_is_regular(d.d_xy)) {
+    if (steps < UNDISTORT_MAX_STEPS && e2 > polish_below && det2_is_regular(d.d_xy)) {
         double q2[2] = {q[0], q[1]};
         distortion_t d2;
         newton_step(q2, &d, target);
-        if (distort_eval(&d2, NULL, k, q2[0], q2[1]) == RIGCAL_STATUS_OK &&
-            residual(&d2, target) < residual(&d, target)) {
+        if (distort_newton(&d2, k, rational, q2[0], q2[1]) == RIGCAL_STATUS_OK &&
+            residual2(&d2, target) < e2) {
             q[0] = q2[0];
             q[1] = q2[1];
             d = d2;
@@ -303,6 +408,14 @@ static rigcal_status_t undistort_core(double p[2], distortion_t *out, const doub
     if (out)
         *out = d;
     return RIGCAL_STATUS_OK;
+}
+
+static rigcal_status_t undistort_core(double p[2], distortion_t *out, const double k[NDIST],
+                                      const double target[2])
+{
+    if (k[K4] != 0 || k[K5] != 0 || k[K6] != 0)
+        return undistort_newton(p, out, k, 1, target);
+    return undistort_newton(p, out, k, 0, target);
 }
 
 rigcal_status_t rigcal_camera_undistort(double undistorted[2], const rigcal_camera_t *camera,
