@@ -7,6 +7,7 @@
 
 #include <cmocka.h>
 
+#include <float.h>
 #include <math.h>
 #include <stdio.h>
 #include <string.h>
@@ -962,6 +963,269 @@ static void test_camera_undistort_refuses_fold_over_root(void **state)
     assert_near(back[1], xd[1], 1e-12);
 }
 
+/* ---- undistortion properties up to the fold-over ------------------------------------------ */
+
+typedef struct {
+    const char *label;
+    rigcal_model_t model;
+    double dist[8];
+} lens_case_t;
+
+/* Strong and mild lenses of both models, with and without tangential terms (the radial-only
+ * brown5 lenses take the certified series start, the others start at the distorted point). */
+static const lens_case_t lens_cases[] = {
+    {"brown5 strong barrel, radial only", RIGCAL_MODEL_BROWN5, {-0.35, 0.12, 0, 0, -0.01}},
+    {"brown5 strong barrel, tangential", RIGCAL_MODEL_BROWN5, {-0.35, 0.12, 1.2e-3, -8e-4, -0.01}},
+    {"brown5 k1 only (folds at r = 0.976)", RIGCAL_MODEL_BROWN5, {-0.35}},
+    {"brown5 mild barrel, radial only", RIGCAL_MODEL_BROWN5, {-0.05, 0.01}},
+    {"brown5 mild pincushion, radial only", RIGCAL_MODEL_BROWN5, {0.08, -0.02, 0, 0, 0.001}},
+    {"brown5 mild, tangential", RIGCAL_MODEL_BROWN5, {-0.05, 0.01, 1e-4, -2e-4, 0}},
+    {"rational8 strong wide-angle",
+     RIGCAL_MODEL_RATIONAL8,
+     {2.1, 0.55, -4e-4, 7e-4, 0.01, 2.45, 1.1, 0.12}},
+    {"rational8 mild", RIGCAL_MODEL_RATIONAL8, {0.1, 0.01, 2e-4, -1e-4, 0, 0.08, 0.005, 0}},
+    {"rational8 without denominator", RIGCAL_MODEL_RATIONAL8, {-0.2, 0.05, 0, 0, 0.002}},
+};
+#define N_LENS_CASES (sizeof lens_cases / sizeof lens_cases[0])
+
+static rigcal_camera_t lens_camera(const lens_case_t *lc)
+{
+    return make_camera(lc->model, lc->dist);
+}
+
+/* The model stays invertible along the ray at angle `a` while the Jacobian keeps a positive
+ * determinant and the distorted radius grows (camera.h's fold-over); the first radius where that
+ * fails, scanning in steps of 1e-3 up to 3 (returned when it never fails). With `min_slope` > 0,
+ * the first radius where the distorted radius grows slower than min_slope times the radius. */
+static double fold_radius(const rigcal_camera_t *c, double a, double min_slope)
+{
+    double prev = 0;
+    for (double r = 1e-3; r < 3; r += 1e-3) {
+        const double x[2] = {r * cos(a), r * sin(a)};
+        double xd[2], J[4];
+        if (rigcal_camera_distort(xd, J, c, x) != RIGCAL_STATUS_OK)
+            return r;
+        double rd = hypot(xd[0], xd[1]);
+        if (!(J[0] * J[3] - J[1] * J[2] > 0) || !(rd > prev + min_slope * 1e-3))
+            return r;
+        prev = rd;
+    }
+    return 3;
+}
+
+/* Where the distorted radius grows less than 1/20 as fast as the radius the lens is all but folded
+ * (a wide-angle rational8 flattens out so beyond 70 degrees) and Newton's method from the
+ * distorted point stops converging in 50 steps: that was so before the faster start too, and stays
+ * so (test_camera_undistort_matches_newton_from_target). The round trip is promised short of it. */
+#define NEAR_FOLD_SLOPE 0.05
+
+/* distort then undistort on a dense polar grid up to 98 % of the fold radius of each ray: every
+ * point comes back to 1e-12 (normalised) and re-distorts onto its distorted point to 1e-12. The
+ * iteration starts at the distorted point, so points whose distorted point lies past the fold
+ * radius themselves (a lens that turns from barrel to pincushion, r_d > r near its fold) are
+ * outside the promise (test_camera_undistort_refuses_fold_over_root) and skipped. */
+static void test_camera_undistort_round_trip_up_to_fold(void **state)
+{
+    (void)state;
+    for (size_t li = 0; li < N_LENS_CASES; ++li) {
+        const lens_case_t *lc = &lens_cases[li];
+        rigcal_camera_t c = lens_camera(lc);
+        double worst = 0, min_fold = 3;
+        int n = 0, skipped = 0;
+        for (int ia = 0; ia < 96; ++ia) {
+            double a = 2 * M_PI * (ia + 0.25) / 96, rf = fold_radius(&c, a, NEAR_FOLD_SLOPE);
+            min_fold = fmin(min_fold, rf);
+            for (int ir = 1; ir <= 80; ++ir) {
+                double r = 0.98 * rf * ir / 80;
+                const double x[2] = {r * cos(a), r * sin(a)};
+                double xd[2], un[2], back[2];
+                assert_int_equal(rigcal_camera_distort(xd, NULL, &c, x), RIGCAL_STATUS_OK);
+                if (!(hypot(xd[0], xd[1]) < 0.98 * rf)) {
+                    ++skipped;
+                    continue;
+                }
+                rigcal_status_t st = rigcal_camera_undistort(un, &c, xd);
+                if (st != RIGCAL_STATUS_OK)
+                    fail_msg("%s: undistort(distort(%.6f, %.6f)) = %s (fold at r = %.4f)",
+                             lc->label, x[0], x[1], rigcal_status_name(st), rf);
+                double e = hypot(un[0] - x[0], un[1] - x[1]);
+                if (!(e <= 1e-12 * fmax(1, r)))
+                    fail_msg("%s: (%.6f, %.6f) comes back off by %g", lc->label, x[0], x[1], e);
+                worst = fmax(worst, e);
+                assert_int_equal(rigcal_camera_distort(back, NULL, &c, un), RIGCAL_STATUS_OK);
+                assert_true(hypot(back[0] - xd[0], back[1] - xd[1]) <= 1e-12);
+                ++n;
+            }
+        }
+        print_message("%s: %d points up to 0.98 of the fold (nearest fold r = %.3f; %d skipped, "
+                      "distorted past it), worst %.1e\n",
+                      lc->label, n, min_fold, skipped, worst);
+        assert_true(n > 96 * 40);
+    }
+}
+
+/* Points past the fold: their distorted image either has no inverse (NOCONVERGE, output
+ * untouched) or has one inside the fold; the outer point itself is never returned. */
+static void test_camera_undistort_never_returns_a_point_past_the_fold(void **state)
+{
+    (void)state;
+    int refused = 0, inner = 0;
+    for (size_t li = 0; li < N_LENS_CASES; ++li) {
+        const lens_case_t *lc = &lens_cases[li];
+        rigcal_camera_t c = lens_camera(lc);
+        for (int ia = 0; ia < 48; ++ia) {
+            double a = 2 * M_PI * (ia + 0.5) / 48, rf = fold_radius(&c, a, 0);
+            if (rf >= 3)
+                continue; /* no fold within reach on this ray */
+            for (int ir = 1; ir <= 40; ++ir) {
+                double r = rf * (1.02 + 0.5 * ir / 40);
+                const double x[2] = {r * cos(a), r * sin(a)};
+                double xd[2], un[2] = {NAN, NAN}, back[2];
+                if (rigcal_camera_distort(xd, NULL, &c, x) != RIGCAL_STATUS_OK)
+                    continue;
+                rigcal_status_t st = rigcal_camera_undistort(un, &c, xd);
+                if (st == RIGCAL_STATUS_NOCONVERGE) {
+                    assert_true(isnan(un[0]) && isnan(un[1]));
+                    ++refused;
+                    continue;
+                }
+                assert_int_equal(st, RIGCAL_STATUS_OK);
+                if (!(hypot(un[0], un[1]) < fold_radius(&c, atan2(un[1], un[0]), 0)))
+                    fail_msg("%s: (%.6f, %.6f), past the fold, undistorted to (%.6f, %.6f), "
+                             "also past it",
+                             lc->label, x[0], x[1], un[0], un[1]);
+                assert_int_equal(rigcal_camera_distort(back, NULL, &c, un), RIGCAL_STATUS_OK);
+                assert_true(hypot(back[0] - xd[0], back[1] - xd[1]) <= 1e-12);
+                ++inner;
+            }
+        }
+    }
+    print_message("past the fold: %d refused, %d undistorted to the inner root\n", refused, inner);
+    assert_true(refused > 0 && inner > 0);
+}
+
+/* The reference: camera.h's iteration written out through the public distort and its Jacobian:
+ * Newton's method from the distorted point until the re-distorted point is within 1e-12, one
+ * more step kept if it lowers the residual, then the fold-over checks (radial factor, radial
+ * slope and determinant positive). It follows the library's arithmetic step for step, so even
+ * where Newton's path is chaotic (far outside any image) the two agree. */
+static rigcal_status_t reference_undistort(double out[2], const rigcal_camera_t *c,
+                                           const double xd[2])
+{
+    double q[2] = {xd[0], xd[1]}, d[2], J[4], e2 = 0;
+    int steps = 0;
+    for (;;) {
+        if (rigcal_camera_distort(d, J, c, q) != RIGCAL_STATUS_OK)
+            return RIGCAL_STATUS_NOCONVERGE;
+        double ex = d[0] - xd[0], ey = d[1] - xd[1], det = J[0] * J[3] - J[1] * J[2];
+        e2 = ex * ex + ey * ey;
+        if (e2 <= 1e-24)
+            break;
+        if (steps == 50 || !(fabs(det) > 4 * DBL_EPSILON * (fabs(J[0] * J[3]) + fabs(J[1] * J[2]))))
+            return RIGCAL_STATUS_NOCONVERGE;
+        double idet = 1 / det;
+        q[0] -= idet * (J[3] * ex - J[1] * ey);
+        q[1] -= idet * (-J[2] * ex + J[0] * ey);
+        ++steps;
+        if (!isfinite(q[0]) || !isfinite(q[1]))
+            return RIGCAL_STATUS_NOCONVERGE;
+    }
+    double det = J[0] * J[3] - J[1] * J[2];
+    if (steps < 50 && e2 > 0 &&
+        fabs(det) > 4 * DBL_EPSILON * (fabs(J[0] * J[3]) + fabs(J[1] * J[2]))) {
+        double ex = d[0] - xd[0], ey = d[1] - xd[1], idet = 1 / det, q2[2], d2[2], J2[4];
+        q2[0] = q[0] - idet * (J[3] * ex - J[1] * ey);
+        q2[1] = q[1] - idet * (-J[2] * ex + J[0] * ey);
+        if (rigcal_camera_distort(d2, J2, c, q2) == RIGCAL_STATUS_OK &&
+            (d2[0] - xd[0]) * (d2[0] - xd[0]) + (d2[1] - xd[1]) * (d2[1] - xd[1]) < e2) {
+            memcpy(q, q2, sizeof q);
+            memcpy(J, J2, sizeof J);
+        }
+    }
+    const double *k = c->dist;
+    double s = q[0] * q[0] + q[1] * q[1];
+    double num = 1 + s * (k[0] + s * (k[1] + s * k[4])),
+           den = 1 + s * (k[5] + s * (k[6] + s * k[7]));
+    double dnum = k[0] + s * (2 * k[1] + 3 * s * k[4]), dden = k[5] + s * (2 * k[6] + 3 * s * k[7]);
+    double radial = num / den, slope = radial + 2 * s * (dnum - radial * dden) / den;
+    if (!(radial > 0) || !(slope > 0) || !(J[0] * J[3] - J[1] * J[2] > 0))
+        return RIGCAL_STATUS_NOCONVERGE;
+    out[0] = q[0];
+    out[1] = q[1];
+    return RIGCAL_STATUS_OK;
+}
+
+/* Over a grid of distorted points reaching well past every lens's fold, undistort finds the root
+ * the plain iteration from the distorted point finds (to 1e-12), and wherever it succeeds the
+ * reference succeeds too: a faster start never invents an inverse the iteration would not reach.
+ */
+static void test_camera_undistort_matches_newton_from_target(void **state)
+{
+    (void)state;
+    for (size_t li = 0; li < N_LENS_CASES; ++li) {
+        const lens_case_t *lc = &lens_cases[li];
+        rigcal_camera_t c = lens_camera(lc);
+        int ok = 0;
+        for (int iy = -60; iy <= 60; ++iy) {
+            for (int ix = -60; ix <= 60; ++ix) {
+                const double xd[2] = {ix * 0.025 + 0.003, iy * 0.025 - 0.002};
+                double a[2], b[2] = {NAN, NAN};
+                rigcal_status_t sa = rigcal_camera_undistort(a, &c, xd);
+                rigcal_status_t sb = reference_undistort(b, &c, xd);
+                if (sa != RIGCAL_STATUS_OK)
+                    continue;
+                if (sb != RIGCAL_STATUS_OK)
+                    fail_msg("%s: (%g, %g) undistorted, the reference iteration fails", lc->label,
+                             xd[0], xd[1]);
+                assert_near(a[0], b[0], 1e-12 * fmax(1, fabs(b[0])));
+                assert_near(a[1], b[1], 1e-12 * fmax(1, fabs(b[1])));
+                ++ok;
+            }
+        }
+        assert_true(ok > 1000);
+    }
+}
+
+/* Random radial-only brown5 lenses, tame and wild (|k1|, |k2| up to 1, where the polynomial may
+ * fold, rise again and have roots far outside the image): along a ray, undistort agrees with the
+ * reference iteration from the distorted point. A start that skipped its certificate would land
+ * on far roots the iteration from the distorted point never reaches (k1 0.63, k2 -0.66, k3 0.045:
+ * r = 3.65 instead of 0.69 from x'' = 0.8) or invert points where it gives up. */
+static void test_camera_undistort_radial_start_matches_newton_from_target(void **state)
+{
+    (void)state;
+    rng_t rng = {0xA0761D6478BD642FULL};
+    int ok = 0, refused = 0;
+    for (int t = 0; t < 3000; ++t) {
+        double scale = t % 3 == 0 ? 0.2 : 1;
+        double dist[8] = {rng_uniform(&rng, -1, 1) * scale, rng_uniform(&rng, -1, 1) * scale, 0, 0,
+                          t % 2 ? rng_uniform(&rng, -0.3, 0.3) * scale : 0};
+        rigcal_camera_t c = make_camera(RIGCAL_MODEL_BROWN5, dist);
+        double a = rng_uniform(&rng, 0, 2 * M_PI);
+        for (int i = 1; i <= 50; ++i) {
+            const double xd[2] = {0.05 * i * cos(a), 0.05 * i * sin(a)};
+            double u[2], b[2] = {NAN, NAN};
+            rigcal_status_t su = rigcal_camera_undistort(u, &c, xd);
+            rigcal_status_t sb = reference_undistort(b, &c, xd);
+            if (su != sb)
+                fail_msg("k %.17g %.17g %.17g: undistort(%g, %g) = %s, the reference %s", dist[0],
+                         dist[1], dist[4], xd[0], xd[1], rigcal_status_name(su),
+                         rigcal_status_name(sb));
+            if (su != RIGCAL_STATUS_OK) {
+                refused++;
+                continue;
+            }
+            if (!(hypot(u[0] - b[0], u[1] - b[1]) <= 1e-12 * fmax(1, hypot(b[0], b[1]))))
+                fail_msg("k %.17g %.17g %.17g: (%g, %g) undistorted to (%.15g, %.15g), the "
+                         "reference to (%.15g, %.15g)",
+                         dist[0], dist[1], dist[4], xd[0], xd[1], u[0], u[1], b[0], b[1]);
+            ok++;
+        }
+    }
+    print_message("random radial lenses: %d points agree, %d refused\n", ok, refused);
+    assert_true(ok > 50000 && refused > 1000);
+}
+
 #define CASE_TEST(fn, cs)                                                                          \
     {                                                                                              \
 #fn "_" #cs, fn, NULL, NULL, &case_##cs                                                    \
@@ -984,6 +1248,10 @@ int main(void)
         cmocka_unit_test(test_camera_pinhole_matches_project),
         cmocka_unit_test(test_camera_undistort_noconverge_beyond_fold),
         cmocka_unit_test(test_camera_undistort_refuses_fold_over_root),
+        cmocka_unit_test(test_camera_undistort_round_trip_up_to_fold),
+        cmocka_unit_test(test_camera_undistort_never_returns_a_point_past_the_fold),
+        cmocka_unit_test(test_camera_undistort_matches_newton_from_target),
+        cmocka_unit_test(test_camera_undistort_radial_start_matches_newton_from_target),
         cmocka_unit_test(test_camera_rodrigues_jacobian),
         cmocka_unit_test(test_camera_rodrigues_continuous_at_series_switch),
         cmocka_unit_test(test_camera_rvec_round_trip),
