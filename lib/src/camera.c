@@ -75,13 +75,20 @@ rigcal_status_t rigcal_camera_check(const rigcal_camera_t *camera)
     if (camera->width < 0 || camera->height < 0)
         return RIGCAL_STATUS_INVAL;
     /* Written as !(x > 0) so NaN fails too. */
-    if (!(camera->fx > 0) || !(camera->fy > 0) || !isfinite(camera->fx) || !isfinite(camera->fy))
+    if (!(camera->fx > 0) || !(camera->fy > 0))
         return RIGCAL_STATUS_INVAL;
-    if (!isfinite(camera->cx) || !isfinite(camera->cy) || !isfinite(camera->skew))
+    /* Every value finite at once (this runs on each projection): v - v is 0 for a finite v and
+     * NaN for an infinite or NaN one, and NaN survives the sum. */
+    const double *k = camera->dist;
+    double zero = (camera->fx - camera->fx) + (camera->fy - camera->fy) +
+                  (camera->cx - camera->cx) + (camera->cy - camera->cy) +
+                  (camera->skew - camera->skew);
+    for (int i = 0; i < NDIST; ++i)
+        zero += k[i] - k[i];
+    if (!(zero == 0))
         return RIGCAL_STATUS_INVAL;
-    int ndist = rigcal_model_dist_count(camera->model);
-    for (int i = 0; i < NDIST; ++i) {
-        if (!isfinite(camera->dist[i]) || (i >= ndist && camera->dist[i] != 0.0))
+    for (int i = rigcal_model_dist_count(camera->model); i < NDIST; ++i) {
+        if (k[i] != 0.0)
             return RIGCAL_STATUS_INVAL;
     }
     return RIGCAL_STATUS_OK;
@@ -325,7 +332,7 @@ static int radial_start(double q[2], const double k[NDIST], const double target[
             return 0;
         double dl = h * h1 / den;
         l -= dl;
-        converged = fabs(dl) <= 1e-9 * l;
+        converged = fabs(dl) <= 1e-7 * l; /* then within ~1e-21: cubic convergence */
     }
     if (!converged || !isfinite(l) || !(l > 0))
         return 0;
