@@ -173,15 +173,20 @@ static rigcal_status_t distort_eval(distortion_t *out, double *d_dist, const dou
 {
     double r2 = x * x + y * y;
     double a = 1 + r2 * (k[K1] + r2 * (k[K2] + r2 * k[K3]));
-    double b = 1 + r2 * (k[K4] + r2 * (k[K5] + r2 * k[K6]));
-    double b_size = 1 + r2 * (fabs(k[K4]) + r2 * (fabs(k[K5]) + r2 * fabs(k[K6])));
-    if (!(fabs(b) > 4 * DBL_EPSILON * b_size))
-        return RIGCAL_STATUS_DEGENERATE;
-    double ib = 1 / b;
     double da = k[K1] + r2 * (2 * k[K2] + 3 * r2 * k[K3]); /* d a / d r2 */
-    double db = k[K4] + r2 * (2 * k[K5] + 3 * r2 * k[K6]);
-    double radial = a * ib;
-    double dradial = (da - radial * db) * ib; /* d radial / d r2, quotient rule */
+    double ib = 1, radial = a, dradial = da;
+    /* Without k4 k5 k6 (every brown5 camera) the denominator is exactly 1: its division and check
+     * are skipped, for the same values (a / 1 = a, da - radial * 0 = da). */
+    if (k[K4] != 0 || k[K5] != 0 || k[K6] != 0) {
+        double b = 1 + r2 * (k[K4] + r2 * (k[K5] + r2 * k[K6]));
+        double b_size = 1 + r2 * (fabs(k[K4]) + r2 * (fabs(k[K5]) + r2 * fabs(k[K6])));
+        if (!(fabs(b) > 4 * DBL_EPSILON * b_size))
+            return RIGCAL_STATUS_DEGENERATE;
+        ib = 1 / b;
+        double db = k[K4] + r2 * (2 * k[K5] + 3 * r2 * k[K6]);
+        radial = a * ib;
+        dradial = (da - radial * db) * ib; /* d radial / d r2, quotient rule */
+    }
     double xy = x * y;
 
     out->xy[0] = x * radial + 2 * k[P1] * xy + k[P2] * (r2 + 2 * x * x);
