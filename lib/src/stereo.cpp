@@ -12,6 +12,16 @@
 #include <cstring>
 #include <new>
 
+/* The joint global stage (params->global), measured with tests/bench/bench_stereo.c (thread CPU
+ * time of rigcal_stereo_calibrate, two runs, machine under load 20+): (a) 20 pairs, moderate
+ * lens, round 2 detections: NONE 58-67 ms, CRS2 (400 evaluations) 116-130 ms; (b) 7 pairs, wide
+ * angle: NONE 11-13 ms, CRS2 20-21 ms. Both reach the same solution to every printed digit
+ * (rotation error 0.00175 / 0.00336 deg, translation error 0.0098 / 0.0145 mm, same RMS), and
+ * test_stereo checks that they reach the same optimum on synthetic data. The two initial
+ * estimates agree within 0.002 deg and 0.06 mm on these sets, well inside the local fit's basin,
+ * so the stage only costs time here; it stays available for starts that are not (default
+ * NONE). */
+
 using namespace rigcal_stereo;
 using rigcal_calib::BlockCovariance;
 using rigcal_calib::LmReport;

@@ -141,11 +141,12 @@ static void print_outcome(const char *label, const set_t *s, const outcome_t *o)
 
 /* Detects both images of every frame, with the given cameras (NULL: none). Returns the number
  * of pairs whose target was found whole in both images. */
-static int detect_all(frame_t *fr, int n, rigcal_detector_t *det, size_t n_circles,
-                      const rigcal_camera_t *cams)
+static int detect_all(int *both, frame_t *fr, int n, rigcal_detector_t *det, size_t n_circles,
+                      const rigcal_camera_t *cams, int verbose)
 {
     rigcal_detect_point_t *pts = calloc(n_circles, sizeof *pts);
     int whole = 0;
+    *both = 0;
     for (int i = 0; i < n; i++) {
         int found = 1;
         for (int side = 0; side < 2; side++) {
@@ -156,7 +157,7 @@ static int detect_all(frame_t *fr, int n, rigcal_detector_t *det, size_t n_circl
                               cams ? &cams[side] : NULL, &stt) != RIGCAL_STATUS_OK)
                 continue;
             found &= res.outcome == RIGCAL_DETECT_FOUND;
-            if (res.outcome != RIGCAL_DETECT_FOUND)
+            if (verbose && res.outcome != RIGCAL_DETECT_FOUND)
                 printf("    pair %d %s: %zu/%zu circles: %s (blobs %zu; rejected: size %zu, fill "
                        "%zu, border %zu, fit %zu)\n",
                        i, side ? "right" : "left", res.n_points, res.n_circles, res.reason,
@@ -173,12 +174,13 @@ static int detect_all(frame_t *fr, int n, rigcal_detector_t *det, size_t n_circl
             fr[i].n[side] = res.n_points;
         }
         whole += found;
+        *both += fr[i].n[0] >= 4 && fr[i].n[1] >= 4;
     }
     free(pts);
     return whole;
 }
 
-static int run_set(const set_t *s, int quick)
+static int run_set(const set_t *s, int quick, int verbose)
 {
     rigcal_target_t *target = NULL;
     rigcal_target_error_t terr;
@@ -274,10 +276,10 @@ static int run_set(const set_t *s, int quick)
     rigcal_detector_t *det = NULL;
     rigcal_detector_create(&det, target, NULL);
     double d0 = cpu_ms();
-    int whole = detect_all(fr, n, det, nc, NULL);
-    printf("  round 0: detection without a lens model: target whole in both images in %d/%d "
-           "pairs (%.0f ms cpu)\n",
-           whole, n, cpu_ms() - d0);
+    int both = 0, whole = detect_all(&both, fr, n, det, nc, NULL, verbose);
+    printf("  round 0: detection without a lens model: target identified in both images in "
+           "%d/%d pairs, whole in both in %d (%.0f ms cpu)\n",
+           both, n, whole, cpu_ms() - d0);
     o = solve(s, fr, n, 0, RIGCAL_CALIB_GLOBAL_NONE);
     print_outcome("round 0 stereo", s, &o);
     /* As `rigcal calibrate` does: each camera fitted to the views it identified, then the
@@ -304,10 +306,10 @@ static int run_set(const set_t *s, int quick)
     }
     for (int round = 1; cams_ok && round <= 2; round++) {
         d0 = cpu_ms();
-        whole = detect_all(fr, n, det, nc, cams);
-        printf("  round %d: detection with the %s cameras: target whole in both images in %d/%d "
-               "pairs (%.0f ms cpu)\n",
-               round, round == 1 ? "mono-fitted" : "round-1 stereo", whole, n, cpu_ms() - d0);
+        whole = detect_all(&both, fr, n, det, nc, cams, verbose);
+        printf("  round %d: detection with the %s cameras: target identified in both images in "
+               "%d/%d pairs, whole in both in %d (%.0f ms cpu)\n",
+               round, round == 1 ? "mono-fitted" : "round-1 stereo", both, n, whole, cpu_ms() - d0);
         char label[64];
         snprintf(label, sizeof label, "round %d stereo", round);
         o = solve(s, fr, n, 0, RIGCAL_CALIB_GLOBAL_NONE);
@@ -348,16 +350,24 @@ static void camera(rigcal_camera_t *c, double f, double df, double dcx, double d
 
 int main(int argc, char **argv)
 {
-    int quick = 0;
+    int quick = 0, verbose = 0, only = -1;
     for (int i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "--quick")) {
             quick = 1;
+        } else if (!strcmp(argv[i], "--verbose")) {
+            verbose = 1;
+        } else if (!strcmp(argv[i], "--set") && i + 1 < argc && strlen(argv[i + 1]) == 1 &&
+                   (argv[i + 1][0] == 'a' || argv[i + 1][0] == 'b')) {
+            only = argv[++i][0] - 'a';
         } else {
-            fprintf(stderr, "usage: bench_stereo [--quick]\n"
-                            "  --quick  few pairs per set (smoke run)\n");
+            fprintf(stderr, "usage: bench_stereo [--quick] [--verbose] [--set a|b]\n"
+                            "  --quick    few pairs per set (smoke run)\n"
+                            "  --verbose  why each view not found whole was not\n"
+                            "  --set X    only set (a) or (b)\n");
             return 2;
         }
     }
+    setvbuf(stdout, NULL, _IOLBF, 0);
     set_t sets[2];
     memset(sets, 0, sizeof sets);
     /* (a) a moderate lens, 120 mm baseline, a slight toe-in. */
@@ -390,6 +400,7 @@ int main(int argc, char **argv)
            "calibrations included)\n");
     int rc = 0;
     for (int i = 0; i < 2; i++)
-        rc |= run_set(&sets[i], quick);
+        if (only < 0 || only == i)
+            rc |= run_set(&sets[i], quick, verbose);
     return rc;
 }
