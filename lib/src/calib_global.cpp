@@ -125,6 +125,28 @@ double objective(unsigned n, const double *x, double *grad, void *data)
     return std::isfinite(v) ? v : penalty;
 }
 
+nlopt_algorithm algorithm_of(rigcal_calib_global_t a)
+{
+    switch (a) {
+    case RIGCAL_CALIB_GLOBAL_DIRECT_L:
+        return NLOPT_GN_DIRECT_L;
+    case RIGCAL_CALIB_GLOBAL_ISRES:
+        return NLOPT_GN_ISRES;
+    case RIGCAL_CALIB_GLOBAL_MLSL_LDS:
+        return NLOPT_G_MLSL_LDS;
+    default:
+        return NLOPT_GN_CRS2_LM;
+    }
+}
+
+struct OptGuard {
+    nlopt_opt o = nullptr;
+    ~OptGuard()
+    {
+        nlopt_destroy(o);
+    }
+};
+
 } // namespace
 
 rigcal_status_t global_search(rigcal_camera_t &out, GlobalReport &report, const GlobalInput &in)
@@ -168,48 +190,45 @@ rigcal_status_t global_search(rigcal_camera_t &out, GlobalReport &report, const 
         out = b;
         return RIGCAL_STATUS_OK;
     }
-    const unsigned n = (unsigned)x.size();
-    NloptGuard opt, local;
-    opt.o = nlopt_create(nlopt_global_algorithm(in.algorithm), n);
-    if (!opt.o)
-        return RIGCAL_STATUS_NOMEM;
-    // NLopt's random generator is its own global state; seeding it per call makes runs repeat.
-    nlopt_srand((unsigned long)in.seed);
-    nlopt_set_lower_bounds(opt.o, lo.data());
-    nlopt_set_upper_bounds(opt.o, hi.data());
-    nlopt_set_min_objective(opt.o, objective, &c);
-    nlopt_set_maxeval(opt.o, in.max_evaluations);
-    nlopt_set_xtol_rel(opt.o, 1e-6);
-    if (in.algorithm == RIGCAL_CALIB_GLOBAL_MLSL_LDS) {
-        local.o = nlopt_create(NLOPT_LN_BOBYQA, n);
-        if (!local.o)
-            return RIGCAL_STATUS_NOMEM;
-        nlopt_set_xtol_rel(local.o, 1e-4);
-        nlopt_set_maxeval(local.o, 100);
-        nlopt_set_local_optimizer(opt.o, local.o);
-    }
     double fmin = 0;
-    nlopt_result r = nlopt_optimize(opt.o, x.data(), &fmin);
+    rigcal_status_t status =
+        nlopt_minimise(x.data(), fmin, (unsigned)x.size(), lo.data(), hi.data(), in.algorithm,
+                       objective, &c, in.max_evaluations, in.seed, 1e-6, 1e-4);
     report.evaluations = c.evaluations;
     report.cost = fmin;
-    if (r < 0 && r != NLOPT_ROUNDOFF_LIMITED)
-        return r == NLOPT_OUT_OF_MEMORY ? RIGCAL_STATUS_NOMEM : RIGCAL_STATUS_NOCONVERGE;
+    if (status != RIGCAL_STATUS_OK)
+        return status;
     camera_from_x(out, c, x.data());
     return RIGCAL_STATUS_OK;
 }
 
-nlopt_algorithm nlopt_global_algorithm(rigcal_calib_global_t a)
+rigcal_status_t nlopt_minimise(double *x, double &fmin, unsigned n, const double *lo,
+                               const double *hi, rigcal_calib_global_t algorithm, nlopt_func f,
+                               void *data, int max_evaluations, uint64_t seed, double xtol,
+                               double local_xtol)
 {
-    switch (a) {
-    case RIGCAL_CALIB_GLOBAL_DIRECT_L:
-        return NLOPT_GN_DIRECT_L;
-    case RIGCAL_CALIB_GLOBAL_ISRES:
-        return NLOPT_GN_ISRES;
-    case RIGCAL_CALIB_GLOBAL_MLSL_LDS:
-        return NLOPT_G_MLSL_LDS;
-    default:
-        return NLOPT_GN_CRS2_LM;
+    OptGuard opt, local;
+    opt.o = nlopt_create(algorithm_of(algorithm), n);
+    if (!opt.o)
+        return RIGCAL_STATUS_NOMEM;
+    nlopt_srand((unsigned long)seed);
+    nlopt_set_lower_bounds(opt.o, lo);
+    nlopt_set_upper_bounds(opt.o, hi);
+    nlopt_set_min_objective(opt.o, f, data);
+    nlopt_set_maxeval(opt.o, max_evaluations);
+    nlopt_set_xtol_rel(opt.o, xtol);
+    if (algorithm == RIGCAL_CALIB_GLOBAL_MLSL_LDS) {
+        local.o = nlopt_create(NLOPT_LN_BOBYQA, n);
+        if (!local.o)
+            return RIGCAL_STATUS_NOMEM;
+        nlopt_set_xtol_rel(local.o, local_xtol);
+        nlopt_set_maxeval(local.o, 100);
+        nlopt_set_local_optimizer(opt.o, local.o);
     }
+    nlopt_result r = nlopt_optimize(opt.o, x, &fmin);
+    if (r < 0 && r != NLOPT_ROUNDOFF_LIMITED)
+        return r == NLOPT_OUT_OF_MEMORY ? RIGCAL_STATUS_NOMEM : RIGCAL_STATUS_NOCONVERGE;
+    return RIGCAL_STATUS_OK;
 }
 
 } // namespace rigcal_calib

@@ -32,18 +32,15 @@ rigcal_status_t vfail(char *message, size_t capacity, const rigcal_log_t *log, c
 // distance sqrt 2 (H&Z 2003, sec. 4.4.4).
 Mat3 normaliser(const double *p, size_t n, size_t stride);
 
-// The NLopt algorithm of a global-stage choice, and an owner that destroys an nlopt_opt.
-nlopt_algorithm nlopt_global_algorithm(rigcal_calib_global_t a);
-struct NloptGuard {
-    nlopt_opt o = nullptr;
-    NloptGuard() = default;
-    NloptGuard(const NloptGuard &) = delete;
-    NloptGuard &operator=(const NloptGuard &) = delete;
-    ~NloptGuard()
-    {
-        nlopt_destroy(o);
-    }
-};
+// Minimises f over the box [lo, hi] (n variables) from x with the global-stage `algorithm`: at
+// most `max_evaluations`, relative x tolerance `xtol`, NLopt's generator seeded with `seed`
+// (its own global state: seeding per call makes runs repeat); MLSL-LDS gets a BOBYQA local
+// optimiser (100 evaluations, tolerance `local_xtol`). x and fmin receive the best point.
+// OK, NOCONVERGE (NLopt failed), NOMEM.
+rigcal_status_t nlopt_minimise(double *x, double &fmin, unsigned n, const double *lo,
+                               const double *hi, rigcal_calib_global_t algorithm, nlopt_func f,
+                               void *data, int max_evaluations, uint64_t seed, double xtol,
+                               double local_xtol);
 
 // Normalised DLT + LM refinement; see rigcal_calib_homography. `h` is row-major with h(2,2) = 1.
 rigcal_status_t fit_homography(Mat3 &h, double *rms, const double *xy, const double *uv, size_t n,
@@ -145,12 +142,18 @@ class BlockProblem
     virtual void accept() = 0;
 };
 
-// Adds one residual's terms: `jc` its 2 x core Jacobian, `jb` its 2 x 6 Jacobian of block
-// `block`, `r` the residual, `wgt` its IRLS weight.
+// Adds one residual `r`: its cost (robust under `loss`'s loss, or squared) and its terms of the
+// normal equations with the IRLS weight (1 when not robust); `jc` its 2 x core Jacobian, `jb`
+// its 2 x 6 Jacobian of block `block`.
 template <typename JC, typename JB>
 void accumulate(Normal &ne, size_t block, const JC &jc, const JB &jb, const Eigen::Vector2d &r,
-                double wgt)
+                const Problem &loss, bool robust)
 {
+    const double r2 = r.squaredNorm();
+    const double wgt = robust ? loss_weight(loss, r2) : 1.0;
+    ne.cost += robust ? loss_rho(loss, r2) : r2;
+    ne.ssr += r2;
+    ne.n_points++;
     ne.u.noalias() += wgt * jc.transpose() * jc;
     ne.w[block].noalias() += wgt * jc.transpose() * jb;
     ne.v[block].noalias() += wgt * jb.transpose() * jb;

@@ -44,14 +44,9 @@ bool build(Normal &ne, const State &s, const Problem &p, bool robust)
                 RIGCAL_STATUS_OK)
                 return false;
             Eigen::Vector2d r(uv[0] - pt.uv[0], uv[1] - pt.uv[1]);
-            double r2 = r.squaredNorm();
-            double wgt = robust ? loss_weight(p, r2) : 1.0;
-            ne.cost += robust ? loss_rho(p, r2) : r2;
-            ne.ssr += r2;
-            ne.n_points++;
             free_jacobian(jp.data(), dparams, p);
             Eigen::Map<const Eigen::Matrix<double, 2, 6, Eigen::RowMajor>> jr(drt);
-            accumulate(ne, j, jp, jr, r, wgt);
+            accumulate(ne, j, jp, jr, r, p, robust);
         }
     }
     return std::isfinite(ne.cost);

@@ -70,12 +70,7 @@ bool build_joint(Normal &ne, const JointState &s, const JointData &d, bool robus
                 free_jacobian(jp.data(), dparams, sp);
                 jc.block(0, side == 0 ? 0 : ml, 2, msd) = jp;
                 Eigen::Vector2d r(uv[0] - pt.uv[0], uv[1] - pt.uv[1]);
-                double r2 = r.squaredNorm();
-                double wgt = robust ? loss_weight(sp, r2) : 1.0;
-                ne.cost += robust ? loss_rho(sp, r2) : r2;
-                ne.ssr += r2;
-                ne.n_points++;
-                accumulate(ne, j, jc, jb, r, wgt);
+                accumulate(ne, j, jc, jb, r, sp, robust);
             }
         }
     }
@@ -211,29 +206,12 @@ rigcal_status_t joint_global(Pose &rt, int &evaluations, const JointState &s, co
         lo[k] = x[k] - b;
         hi[k] = x[k] + b;
     }
-    NloptGuard opt, local;
-    opt.o = nlopt_create(nlopt_global_algorithm(algorithm), 6);
-    if (!opt.o)
-        return RIGCAL_STATUS_NOMEM;
-    nlopt_srand((unsigned long)seed);
-    nlopt_set_lower_bounds(opt.o, lo.data());
-    nlopt_set_upper_bounds(opt.o, hi.data());
-    nlopt_set_min_objective(opt.o, global_objective, &c);
-    nlopt_set_maxeval(opt.o, max_evaluations);
-    nlopt_set_xtol_rel(opt.o, 1e-9);
-    if (algorithm == RIGCAL_CALIB_GLOBAL_MLSL_LDS) {
-        local.o = nlopt_create(NLOPT_LN_BOBYQA, 6);
-        if (!local.o)
-            return RIGCAL_STATUS_NOMEM;
-        nlopt_set_xtol_rel(local.o, 1e-6);
-        nlopt_set_maxeval(local.o, 100);
-        nlopt_set_local_optimizer(opt.o, local.o);
-    }
     double fmin = 0;
-    nlopt_result r = nlopt_optimize(opt.o, x.data(), &fmin);
+    rigcal_status_t st = nlopt_minimise(x.data(), fmin, 6, lo.data(), hi.data(), algorithm,
+                                        global_objective, &c, max_evaluations, seed, 1e-9, 1e-6);
     evaluations = c.evaluations;
-    if (r < 0 && r != NLOPT_ROUNDOFF_LIMITED)
-        return r == NLOPT_OUT_OF_MEMORY ? RIGCAL_STATUS_NOMEM : RIGCAL_STATUS_NOCONVERGE;
+    if (st != RIGCAL_STATUS_OK)
+        return st;
     std::copy(x.begin(), x.end(), rt.begin());
     return RIGCAL_STATUS_OK;
 }
