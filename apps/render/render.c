@@ -182,7 +182,8 @@ typedef struct {
     double gradient, gdir[2], gmin, gspan;
     double vign_inv_f2; /* 1 / f_v^2, 0 without vignetting */
     int samples;
-    double margin; /* relative safety margin of the edge-pixel bounds */
+    double margin;  /* relative safety margin of the edge-pixel bounds */
+    double fold_r2; /* squared undistorted radius of the lens's fold-over (HUGE_VAL: none) */
     size_t failures;
 } scene_t;
 
@@ -243,6 +244,44 @@ static void inverse3(double out[9], const double m[9], double det)
     out[8] = (m[0] * m[4] - m[1] * m[3]) / det;
 }
 
+/* The radial factor a/b of OpenCV's model at squared radius r2 and d(r a/b)/dr, the slope of the
+ * distorted radius. */
+static void radial_eval(const double k[8], double r2, double *radial, double *slope)
+{
+    double a = 1 + r2 * (k[0] + r2 * (k[1] + r2 * k[4]));
+    double b = 1 + r2 * (k[5] + r2 * (k[6] + r2 * k[7]));
+    double da = k[0] + r2 * (2 * k[1] + 3 * r2 * k[4]);
+    double db = k[5] + r2 * (2 * k[6] + 3 * r2 * k[7]);
+    *radial = a / b;
+    *slope = *radial + 2 * r2 * (da - *radial * db) / b;
+}
+
+/* The squared undistorted radius where the lens folds over: the first radius at which the
+ * distorted radius stops growing (slope <= 0) or the radial factor reaches zero. Beyond it the
+ * model's roots are not the lens's inverse. Searched out to r = 20 (about 87 degrees off axis);
+ * HUGE_VAL if the model does not fold over before. */
+static double fold_radius2(const double k[8])
+{
+    const double rmax = 20.0, step = 1e-3;
+    double radial, slope;
+    for (double r = step; r <= rmax; r += step) {
+        radial_eval(k, r * r, &radial, &slope);
+        if (radial > 0.0 && slope > 0.0 && isfinite(radial) && isfinite(slope))
+            continue;
+        double lo = r - step, hi = r; /* good at lo, bad at hi */
+        for (int it = 0; it < 60; it++) {
+            double mid = 0.5 * (lo + hi);
+            radial_eval(k, mid * mid, &radial, &slope);
+            if (radial > 0.0 && slope > 0.0 && isfinite(radial) && isfinite(slope))
+                lo = mid;
+            else
+                hi = mid;
+        }
+        return lo * lo;
+    }
+    return HUGE_VAL;
+}
+
 static rigcal_status_t scene_init(scene_t *s, const rigcal_render_params_t *params,
                                   const rigcal_camera_t *camera, const double rt[6],
                                   const rigcal_target_t *target)
@@ -265,6 +304,7 @@ static rigcal_status_t scene_init(scene_t *s, const rigcal_render_params_t *para
     s->distorted = camera_distorted(camera);
     s->samples = params->samples;
     s->margin = s->distorted ? 0.25 : 1e-6;
+    s->fold_r2 = s->distorted ? fold_radius2(camera->dist) : HUGE_VAL;
 
     double h[9];
     plane_homography(h, rt);
@@ -366,9 +406,10 @@ static void scene_free(scene_t *s)
 /* ---- Pixel to plate ------------------------------------------------------------------------- */
 
 /* Inverts the lens distortion at distorted normalised `xd` by Newton's method from `guess` (a
- * neighbouring solution, so two or three steps suffice), to the library's tolerance. */
-static int undistort_from(double out[2], const rigcal_camera_t *camera, const double xd[2],
-                          const double guess[2])
+ * neighbouring solution, so two or three steps suffice), to the library's tolerance. Fails for a
+ * root past the fold-over radius (`fold_r2`, squared) or where the map flips orientation. */
+static int undistort_from(double out[2], const rigcal_camera_t *camera, double fold_r2,
+                          const double xd[2], const double guess[2])
 {
     double x[2] = {guess[0], guess[1]};
     for (int it = 0; it < 50; it++) {
@@ -377,6 +418,9 @@ static int undistort_from(double out[2], const rigcal_camera_t *camera, const do
             return 0;
         double ex = f[0] - xd[0], ey = f[1] - xd[1];
         if (fabs(ex) <= 1e-12 && fabs(ey) <= 1e-12) {
+            /* A root past the fold-over (where a neighbour's start may lead) is not the inverse. */
+            if (!(x[0] * x[0] + x[1] * x[1] < fold_r2) || !(j[0] * j[3] - j[1] * j[2] > 0.0))
+                return 0;
             out[0] = x[0];
             out[1] = x[1];
             return 1;
@@ -407,7 +451,7 @@ static void map_to_plate(scene_t *s, plate_point_t *p, double u, double v)
             guess[0] = xd;
             guess[1] = yd;
         }
-        if (!undistort_from(n, c, d, guess)) {
+        if (!undistort_from(n, c, s->fold_r2, d, guess)) {
             double uv[2] = {u, v};
             if (rigcal_camera_unproject(n, NULL, c, uv) != RIGCAL_STATUS_OK) {
                 s->failures++;

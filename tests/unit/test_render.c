@@ -56,6 +56,17 @@ static rigcal_camera_t pinhole(int32_t w, int32_t h, double f, double cx, double
     return c;
 }
 
+/* A Brown-Conrady camera with distortion k1 k2 p1 p2 k3. */
+static rigcal_camera_t brown5(int32_t w, int32_t h, double fx, double fy, double cx, double cy,
+                              const double dist[5])
+{
+    rigcal_camera_t c;
+    assert_int_equal(rigcal_camera_init(&c, RIGCAL_MODEL_BROWN5, w, h, fx, fy, cx, cy),
+                     RIGCAL_STATUS_OK);
+    memcpy(c.dist, dist, 5 * sizeof *dist);
+    return c;
+}
+
 /* Photometry that makes 1 - I / 255 the ink coverage: no blur, noise, shading; the plate and
  * the background as white as the paper. */
 static rigcal_render_params_t coverage_params(void)
@@ -68,6 +79,23 @@ static rigcal_render_params_t coverage_params(void)
     return p;
 }
 
+/* The ink mass (sum of coverage 1 - I / 255, px^2) of a float image and its centroid. */
+static double coverage_moments(double centroid[2], const float *img, const rigcal_camera_t *cam)
+{
+    double m = 0.0, mu = 0.0, mv = 0.0;
+    for (int32_t y = 0; y < cam->height; y++) {
+        for (int32_t x = 0; x < cam->width; x++) {
+            double w = 1.0 - (double)img[(size_t)y * (size_t)cam->width + x] / 255.0;
+            m += w;
+            mu += w * x;
+            mv += w * y;
+        }
+    }
+    centroid[0] = mu / m;
+    centroid[1] = mv / m;
+    return m;
+}
+
 /* Renders to float and returns the ink mass (sum of coverage, px^2) and its centroid. */
 static double ink_moments(double centroid[2], const rigcal_camera_t *cam, const double rt[6],
                           const rigcal_target_t *t)
@@ -78,18 +106,8 @@ static double ink_moments(double centroid[2], const rigcal_camera_t *cam, const 
     rigcal_render_params_t p = coverage_params();
     assert_int_equal(rigcal_render_float(img, (size_t)cam->width, &p, cam, rt, t),
                      RIGCAL_STATUS_OK);
-    double m = 0.0, mu = 0.0, mv = 0.0;
-    for (int32_t y = 0; y < cam->height; y++) {
-        for (int32_t x = 0; x < cam->width; x++) {
-            double w = 1.0 - (double)img[(size_t)y * (size_t)cam->width + x] / 255.0;
-            m += w;
-            mu += w * x;
-            mv += w * y;
-        }
-    }
+    double m = coverage_moments(centroid, img, cam);
     free(img);
-    centroid[0] = mu / m;
-    centroid[1] = mv / m;
     return m;
 }
 
@@ -269,27 +287,19 @@ static void test_render_tilted_centroid_is_ellipse_centre(void **state)
 
 /* With distortion the image is rendered through the inverse model; its centroid must match the
  * area centroid of the outline projected through the forward model (a 4000-gon). */
-static void test_render_distorted_blob_matches_forward_projection(void **state)
+/* The area (signed, px^2) and centroid of a disc of `radius` mm at the target origin, from its
+ * forward-projected outline (a 4000-gon). */
+static double forward_disc(double *centre_u, double *centre_v, const rigcal_camera_t *cam,
+                           const double rt[6], double radius)
 {
-    (void)state;
-    rigcal_target_t *t = one_circle(25.0, 0.0);
-    rigcal_camera_t cam;
-    assert_int_equal(
-        rigcal_camera_init(&cam, RIGCAL_MODEL_BROWN5, 400, 300, 600.0, 610.0, 201.0, 148.5),
-        RIGCAL_STATUS_OK);
-    const double dist[5] = {-0.25, 0.08, 0.001, -0.002, 0.0};
-    memcpy(cam.dist, dist, sizeof dist);
-    const double rt[6] = {0.3, 0.2, 0.0, 60.0, 35.0, 700.0};
-    double c[2];
-    double mass = ink_moments(c, &cam, rt, t);
     const int n = 4000;
-    double a = 0.0, cx = 0.0, cy = 0.0, prev[2], first[2];
+    double a = 0.0, cx = 0.0, cy = 0.0, prev[2] = {0.0, 0.0}, first[2] = {0.0, 0.0};
     for (int i = 0; i <= n; i++) {
         double uv[2];
         if (i < n) {
             double ang = 2.0 * PI * i / n;
-            const double q[3] = {25.0 * cos(ang), 25.0 * sin(ang), 0.0};
-            assert_int_equal(rigcal_camera_project_pose(uv, NULL, NULL, NULL, &cam, rt, q),
+            const double q[3] = {radius * cos(ang), radius * sin(ang), 0.0};
+            assert_int_equal(rigcal_camera_project_pose(uv, NULL, NULL, NULL, cam, rt, q),
                              RIGCAL_STATUS_OK);
         } else {
             uv[0] = first[0];
@@ -308,13 +318,76 @@ static void test_render_distorted_blob_matches_forward_projection(void **state)
         prev[1] = uv[1];
     }
     a *= 0.5;
-    cx /= 6.0 * a;
-    cy /= 6.0 * a;
+    *centre_u = cx / (6.0 * a);
+    *centre_v = cy / (6.0 * a);
+    return a;
+}
+
+static void test_render_distorted_blob_matches_forward_projection(void **state)
+{
+    (void)state;
+    rigcal_target_t *t = one_circle(25.0, 0.0);
+    const double dist[5] = {-0.25, 0.08, 0.001, -0.002, 0.0};
+    rigcal_camera_t cam = brown5(400, 300, 600.0, 610.0, 201.0, 148.5, dist);
+    const double rt[6] = {0.3, 0.2, 0.0, 60.0, 35.0, 700.0};
+    double c[2];
+    double mass = ink_moments(c, &cam, rt, t);
+    double cx, cy;
+    double a = forward_disc(&cx, &cy, &cam, rt, 25.0);
     double e = hypot(c[0] - cx, c[1] - cy);
     print_message("distorted disc: centroid vs forward polygon %.2e px, area rel. error %.2e\n", e,
                   fabs(mass - fabs(a)) / fabs(a));
     assert_true(e < 0.002);
     assert_true(fabs(mass - fabs(a)) < 1e-4 * fabs(a));
+    rigcal_target_destroy(t);
+}
+
+static void count_warnings(void *user, rigcal_log_level_t level, const char *message)
+{
+    (void)message;
+    if (level == RIGCAL_LOG_WARN)
+        ++*(int *)user;
+}
+
+/* A wide-angle lens whose negative k3 folds the radial polynomial over inside the image corners
+ * (at r = 1.67, distorted radius 0.947, while the corners lie at 1.0): the corners have no
+ * inverse and show background, with a warning; everything inside the fold renders as projected. */
+static void test_render_folding_lens_renders_inside_the_fold(void **state)
+{
+    (void)state;
+    rigcal_target_t *t = one_circle(100.0, 0.0);
+    const double dist[5] = {-0.35, 0.12, 0.0006, -0.0004, -0.018};
+    rigcal_camera_t cam = brown5(320, 240, 200.0, 200.0, 159.5, 119.5, dist);
+    /* The image corner is past the fold: the library cannot undistort it. */
+    const double corner[2] = {-0.5 - cam.cx, -0.5 - cam.cy};
+    double xd[2] = {corner[0] / cam.fx, corner[1] / cam.fy}, und[2];
+    assert_int_equal(rigcal_camera_undistort(und, &cam, xd), RIGCAL_STATUS_NOCONVERGE);
+
+    const double rt[6] = {0.2, -0.15, 0.0, 20.0, -10.0, 600.0};
+    size_t npx = (size_t)cam.width * (size_t)cam.height;
+    float *img = malloc(npx * sizeof *img);
+    assert_non_null(img);
+    rigcal_render_params_t p = coverage_params();
+    int warnings = 0;
+    p.log.fn = count_warnings;
+    p.log.user = &warnings;
+    p.log.max_level = RIGCAL_LOG_WARN;
+    assert_int_equal(rigcal_render_float(img, (size_t)cam.width, &p, &cam, rt, t),
+                     RIGCAL_STATUS_OK);
+    double centroid[2];
+    double m = coverage_moments(centroid, img, &cam);
+    /* The corner pixel shows background (white here), not ink. */
+    assert_near(img[0], 255.0, 1e-3);
+    free(img);
+    double cx, cy;
+    double a = fabs(forward_disc(&cx, &cy, &cam, rt, 100.0));
+    double e = hypot(centroid[0] - cx, centroid[1] - cy);
+    print_message("folding lens: disc area %.1f px^2 (forward %.1f), centroid off by %.2e px, "
+                  "%d warning(s)\n",
+                  m, a, e, warnings);
+    assert_true(fabs(m - a) < 1e-3 * a);
+    assert_true(e < 0.01);
+    assert_int_equal(warnings, 1);
     rigcal_target_destroy(t);
 }
 
@@ -881,6 +954,7 @@ int main(void)
         cmocka_unit_test(test_render_fronto_centroid_is_projected_centre),
         cmocka_unit_test(test_render_tilted_centroid_is_ellipse_centre),
         cmocka_unit_test(test_render_distorted_blob_matches_forward_projection),
+        cmocka_unit_test(test_render_folding_lens_renders_inside_the_fold),
         cmocka_unit_test(test_render_coverage_sums_to_analytic_area),
         cmocka_unit_test(test_render_ellipse_gap_follows_design_formula),
         cmocka_unit_test(test_render_ellipse_fit_matches_conic_without_distortion),
