@@ -78,44 +78,161 @@ static int bench_time(rigcal_model_t model, rigcal_calib_local_t local, int reps
     return 0;
 }
 
-/* Convergence from no initial guess over `n` random problems (every fifth: two near
- * fronto-parallel views) for one global algorithm. */
-static double bench_converge(rigcal_calib_global_t alg, int n, int max_evals)
+/* The problem classes of the convergence benchmark; problem k is of class k % N_CLASSES. */
+enum { CLASS_GENERAL, CLASS_TWO_VIEWS, CLASS_FRONTO, CLASS_DISTORTED, CLASS_OFF_CENTRE, N_CLASSES };
+static const char *const class_names[N_CLASSES] = {"general", "two-view", "fronto", "distorted",
+                                                   "off-centre"};
+
+/* A random problem of class `cls`, 1280x960, f in [500, 2500], sigma 0.1 px:
+ *   general     3-12 views tilted 11-63 deg, k1 in [-0.4, 0.1], principal point within 40/30 px;
+ *   two-view    two views tilted 10-20 deg, pinhole with the principal point fixed (two views
+ *               cannot give it; `blind` receives the initial camera that carries it);
+ *   fronto      3-6 near fronto-parallel views tilted 1-6 deg, where Zhang's seed is singular
+ *               or far off;
+ *   distorted   4-12 views, k1 in [-0.55, -0.35], k2 in [0.08, 0.2] (both fitted);
+ *   off-centre  4-12 views, principal point 80-160 px / 60-120 px off centre.
+ * k3 is fixed (at 0) in every Brown-Conrady class. */
+static void convergence_problem(synth_problem_t *p, rigcal_calib_params_t *prm,
+                                rigcal_camera_t *blind, synth_rng_t *rng, int cls)
 {
+    double f = synth_uniform(rng, 500, 2500);
+    double du = synth_uniform(rng, -40, 40), dv = synth_uniform(rng, -30, 30);
+    if (cls == CLASS_OFF_CENTRE) {
+        du = synth_uniform(rng, 80, 160) * (synth_uniform(rng, 0, 1) < 0.5 ? -1 : 1);
+        dv = synth_uniform(rng, 60, 120) * (synth_uniform(rng, 0, 1) < 0.5 ? -1 : 1);
+    }
+    int two = cls == CLASS_TWO_VIEWS;
+    rigcal_camera_init(&p->camera, two ? RIGCAL_MODEL_PINHOLE : RIGCAL_MODEL_BROWN5, 1280, 960, f,
+                       f * synth_uniform(rng, 0.98, 1.02), 640 + du, 480 + dv);
+    if (cls == CLASS_DISTORTED) {
+        p->camera.dist[0] = synth_uniform(rng, -0.55, -0.35);
+        p->camera.dist[1] = synth_uniform(rng, 0.08, 0.2);
+    } else if (!two) {
+        p->camera.dist[0] = synth_uniform(rng, -0.4, 0.1);
+    }
+    synth_target_grid(p);
+    if (two)
+        synth_random_views(p, rng, 2, 10 * M_PI / 180, 20 * M_PI / 180);
+    else if (cls == CLASS_FRONTO)
+        synth_random_views(p, rng, 3 + (size_t)synth_uniform(rng, 0, 4), 1 * M_PI / 180,
+                           6 * M_PI / 180);
+    else if (cls == CLASS_GENERAL)
+        synth_random_views(p, rng, 3 + (size_t)synth_uniform(rng, 0, 10), 0.2, 1.1);
+    else
+        synth_random_views(p, rng, 4 + (size_t)synth_uniform(rng, 0, 9), 0.2, 1.1);
+    synth_project(p, rng, 0.1);
+    p->init = p->camera;
+    rigcal_calib_params_init(prm);
+    prm->model = p->camera.model;
+    if (two) {
+        prm->fixed |= RIGCAL_CALIB_FIX_PRINCIPAL;
+        /* The fixed principal point comes from an initial camera. The library starts from the
+         * whole of it, so it carries nothing else of the truth: f = max(w, h), no distortion. */
+        *blind = p->camera;
+        blind->fx = blind->fy = 1280;
+        memset(blind->dist, 0, sizeof blind->dist);
+        prm->initial = blind;
+    } else {
+        prm->fixed |= RIGCAL_CALIB_FIX_K3;
+    }
+}
+
+/* One way of starting the fit: a global algorithm (or none), with or without Zhang's seed. */
+typedef struct {
+    const char *name;
+    rigcal_calib_global_t global;
+    int closed_form_seed;
+} start_method_t;
+
+/* Convergence over `n` random problems (every class in turn) of each method, from no initial
+ * guess, the global rows (but the default's) with `budget` evaluations (0: the default's):
+ * converged = the same optimum as the local stage reaches from the truth. A problem the library
+ * rejects from the truth too (e.g. views too close to parallel) is counted apart. */
+static double bench_converge(int n, int budget)
+{
+    rigcal_calib_params_t def;
+    rigcal_calib_params_init(&def);
+    static const char *const gnames[] = {"none", "CRS2", "DIRECT-L", "ISRES", "MLSL-LDS"};
+    const start_method_t methods[] = {
+        {"default", def.global, def.closed_form_seed}, {"CRS2", RIGCAL_CALIB_GLOBAL_CRS2, 0},
+        {"DIRECT-L", RIGCAL_CALIB_GLOBAL_DIRECT_L, 0}, {"ISRES", RIGCAL_CALIB_GLOBAL_ISRES, 0},
+        {"MLSL-LDS", RIGCAL_CALIB_GLOBAL_MLSL_LDS, 0}, {"none", RIGCAL_CALIB_GLOBAL_NONE, 0},
+        {"zhang", RIGCAL_CALIB_GLOBAL_NONE, 1},
+    };
+    enum { N_METHODS = sizeof methods / sizeof methods[0] };
+    printf("  library default: %s, %d evaluations, closed-form seed %s; other rows: no seed, "
+           "%d evaluations; none = local stage from f = max(w, h), zhang = from Zhang's seed\n",
+           gnames[def.global], def.global_max_evaluations, def.closed_form_seed ? "on" : "off",
+           budget ? budget : def.global_max_evaluations);
+    int ok[N_METHODS][N_CLASSES] = {{0}}, total[N_CLASSES] = {0}, rejected[N_CLASSES] = {0};
+    int seed_failed[N_CLASSES] = {0};
+    double cpu[N_METHODS] = {0};
     synth_problem_t *p = calloc(1, sizeof *p);
     synth_rng_t rng = {31337};
-    int ok = 0;
-    double gms = 0, gcpu = 0, evals = 0;
     for (int k = 0; k < n; k++) {
+        int cls = k % N_CLASSES;
         rigcal_calib_params_t prm;
-        synth_random_problem(p, &prm, &rng, k % 5 == 0);
-        prm.global = alg;
-        if (max_evals > 0)
-            prm.global_max_evaluations = max_evals;
+        rigcal_camera_t blind;
+        convergence_problem(p, &prm, &blind, &rng, cls);
+        total[cls]++;
         rigcal_calib_result_t r, ref;
-        double c0 = cpu_ms();
-        rigcal_status_t st = rigcal_calibrate(&r, NULL, NULL, 0, NULL, &prm, p->views, p->n_views);
-        double c1 = cpu_ms() - c0;
         rigcal_calib_params_t pref = prm;
         pref.global = RIGCAL_CALIB_GLOBAL_NONE;
         pref.initial = &p->init;
         if (rigcal_calibrate(&ref, NULL, NULL, 0, NULL, &pref, p->views, p->n_views) !=
-            RIGCAL_STATUS_OK)
+            RIGCAL_STATUS_OK) {
+            rejected[cls]++;
             continue;
-        ok += st == RIGCAL_STATUS_OK && synth_same_optimum(&r, &ref);
-        gms += r.stats.global_ms;
-        gcpu += c1 * (r.stats.total_ms > 0 ? r.stats.global_ms / r.stats.total_ms : 0);
-        evals += r.stats.global_evaluations;
+        }
+        for (int m = 0; m < N_METHODS; m++) {
+            rigcal_calib_params_t pm = prm;
+            pm.global = methods[m].global;
+            pm.closed_form_seed = methods[m].closed_form_seed;
+            if (m > 0 && budget > 0)
+                pm.global_max_evaluations = budget;
+            double c0 = cpu_ms();
+            rigcal_status_t st =
+                rigcal_calibrate(&r, NULL, NULL, 0, NULL, &pm, p->views, p->n_views);
+            cpu[m] += cpu_ms() - c0;
+            ok[m][cls] += st == RIGCAL_STATUS_OK && synth_same_optimum(&r, &ref);
+            if (m == 0 && !r.stats.seed_ok)
+                seed_failed[cls]++;
+        }
     }
-    static const char *const names[] = {"none", "CRS2", "DIRECT-L", "ISRES", "MLSL-LDS"};
-    if (max_evals == 0)
-        printf("  (defaults)");
-    printf("  %-9s max %5d evals: converged %3d / %d = %5.1f %%, mean %.0f evaluations, "
-           "global stage %.2f ms wall, %.2f ms cpu per problem\n",
-           names[alg], max_evals ? max_evals : (int)(evals / n), ok, n, 100.0 * ok / n, evals / n,
-           gms / n, gcpu / n);
     free(p);
-    return (double)ok / n;
+    printf("  %-9s", "class");
+    for (int c = 0; c < N_CLASSES; c++)
+        printf(" %11s", class_names[c]);
+    printf(" %11s %9s\n", "all", "cpu ms");
+    printf("  %-9s", "problems");
+    int all = 0, all_rej = 0;
+    for (int c = 0; c < N_CLASSES; c++) {
+        printf(" %4d (%2d r)", total[c], rejected[c]);
+        all += total[c];
+        all_rej += rejected[c];
+    }
+    printf(" %4d (%2d r)\n", all, all_rej);
+    printf("  %-9s", "no seed");
+    for (int c = 0; c < N_CLASSES; c++)
+        printf(" %11d", seed_failed[c]);
+    printf("\n");
+    double default_rate = 0;
+    for (int m = 0; m < N_METHODS; m++) {
+        printf("  %-9s", methods[m].name);
+        int sum = 0;
+        for (int c = 0; c < N_CLASSES; c++) {
+            int used = total[c] - rejected[c];
+            printf(" %5.1f %%    ", used ? 100.0 * ok[m][c] / used : 0.0);
+            sum += ok[m][c];
+        }
+        double rate = all > all_rej ? (double)sum / (all - all_rej) : 0.0;
+        printf(" %5.1f %%     %8.2f\n", 100 * rate, cpu[m] / (all - all_rej));
+        if (m == 0)
+            default_rate = rate;
+    }
+    printf("  (%% of the problems the library accepts from the truth; r = rejected from the "
+           "truth too, not counted; no seed = Zhang's seed degenerate)\n");
+    return default_rate;
 }
 
 /* Monte Carlo: the spread of every parameter over `trials` noise draws against the mean
@@ -164,6 +281,9 @@ static double bench_monte_carlo(int trials)
 
 int main(int argc, char **argv)
 {
+    /* --converge N [BUDGET]: only the convergence table. */
+    if (argc > 2 && !strcmp(argv[1], "--converge"))
+        return bench_converge(atoi(argv[2]), argc > 3 ? atoi(argv[3]) : 0) < 0.99;
     int quick = argc > 1 && !strcmp(argv[1], "--quick");
     int reps = quick ? 3 : 15, n_conv = quick ? 20 : 200, trials = quick ? 20 : 300;
     int bad = 0;
@@ -174,16 +294,11 @@ int main(int argc, char **argv)
     bench_time(RIGCAL_MODEL_BROWN5, RIGCAL_CALIB_LOCAL_NLOPT_LBFGS, quick ? 1 : 3);
     bench_time(RIGCAL_MODEL_BROWN5, RIGCAL_CALIB_LOCAL_NLOPT_SLSQP, quick ? 1 : 3);
     printf("global stage from no initial guess, %d random problems (figure: >= 99 %%):\n", n_conv);
-    double rate = bench_converge(RIGCAL_CALIB_GLOBAL_CRS2, n_conv, 0);
+    double rate = bench_converge(n_conv, 0);
     if (!quick) {
-        /* The comparison behind the default: each algorithm at falling budgets. */
-        static const int budgets[] = {1500, 400, 200, 100, 50};
-        /* Baseline: no global stage, the local stage from f = max(w, h), centred principal
-         * point, no distortion. */
-        bench_converge(RIGCAL_CALIB_GLOBAL_NONE, n_conv, 1);
-        for (int a = RIGCAL_CALIB_GLOBAL_CRS2; a <= RIGCAL_CALIB_GLOBAL_MLSL_LDS; a++)
-            for (size_t b = 0; b < sizeof budgets / sizeof budgets[0]; b++)
-                bench_converge((rigcal_calib_global_t)a, n_conv, budgets[b]);
+        /* Where the algorithms part: smaller budgets. */
+        bench_converge(n_conv, 100);
+        bench_converge(n_conv, 50);
     }
     printf("Monte Carlo spread against the covariance (figure: within 20 %%):\n");
     double worst = bench_monte_carlo(trials);
