@@ -237,7 +237,7 @@ static double bench_converge(int n, int budget)
 
 /* Monte Carlo: the spread of every parameter over `trials` noise draws against the mean
  * covariance prediction. Returns the worst |spread / predicted - 1|. */
-static double bench_monte_carlo(int trials)
+static double bench_monte_carlo(int trials, double sigma)
 {
     synth_problem_t *p = calloc(1, sizeof *p);
     synth_rng_t rng = {555};
@@ -249,7 +249,7 @@ static double bench_monte_carlo(int trials)
     double sum[13] = {0}, sum2[13] = {0}, sig[13] = {0};
     int used = 0;
     for (int t = 0; t < trials; t++) {
-        synth_project(p, &rng, 0.2);
+        synth_project(p, &rng, sigma);
         rigcal_calib_result_t r;
         if (rigcal_calibrate(&r, NULL, NULL, 0, NULL, &prm, p->views, p->n_views) !=
             RIGCAL_STATUS_OK)
@@ -265,8 +265,9 @@ static double bench_monte_carlo(int trials)
         used++;
     }
     double worst = 0;
-    printf("  %d trials, sigma 0.2 px, 15 views, brown5:\n  %-5s %12s %12s %8s\n", used, "param",
-           "spread", "predicted", "ratio");
+    printf("  %d trials, sigma %.1f px (Huber loss, scale %.1f px), 15 views, brown5:\n  %-5s %12s "
+           "%12s %8s\n",
+           used, sigma, prm.loss_scale_px, "param", "spread", "predicted", "ratio");
     for (int i = 0; i < 10; i++) {
         if (prm.fixed & (1u << i))
             continue;
@@ -281,6 +282,9 @@ static double bench_monte_carlo(int trials)
 
 int main(int argc, char **argv)
 {
+    /* --mc TRIALS SIGMA: only the Monte Carlo table. */
+    if (argc > 3 && !strcmp(argv[1], "--mc"))
+        return bench_monte_carlo(atoi(argv[2]), atof(argv[3])) > 0.2;
     /* --converge N [BUDGET]: only the convergence table. */
     if (argc > 2 && !strcmp(argv[1], "--converge"))
         return bench_converge(atoi(argv[2]), argc > 3 ? atoi(argv[3]) : 0) < 0.99;
@@ -301,8 +305,11 @@ int main(int argc, char **argv)
         bench_converge(n_conv, 50);
     }
     printf("Monte Carlo spread against the covariance (figure: within 20 %%):\n");
-    double worst = bench_monte_carlo(trials);
-    printf("  worst |spread/predicted - 1| = %.3f\n", worst);
+    static const double sigmas[] = {0.2, 1.0, 2.0};
+    for (int i = 0; i < (quick ? 1 : 3); i++) {
+        double worst = bench_monte_carlo(trials, sigmas[i]);
+        printf("  worst |spread/predicted - 1| = %.3f\n", worst);
+    }
     /* The smoke run fails on a broken pipeline, not on figures a loaded machine cannot meet. */
     return bad || rate < 0.9 ? 1 : 0;
 }
