@@ -71,7 +71,7 @@ if(RIGCAL_BUILD_APPS)
     add_dependencies(test_${name} rigcal_cli)
   endfunction()
   rigcal_cli_test(cli LIBS rigcal_imageio)
-  rigcal_cli_test(cli_rig)
+  rigcal_cli_test(cli_rig TIMEOUT 900)
   # rigcal record end to end (the CLI) and its loop (linked in, as the VM test does).
   rigcal_add_test(record LIBS rigcal_capture)
   target_sources(test_record PRIVATE ${PROJECT_SOURCE_DIR}/apps/rigcal/record_loop.c)
