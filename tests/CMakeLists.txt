@@ -76,6 +76,7 @@ if(RIGCAL_BUILD_APPS)
   target_sources(test_record PRIVATE ${PROJECT_SOURCE_DIR}/apps/rigcal/record_loop.c)
   target_include_directories(test_record PRIVATE ${PROJECT_SOURCE_DIR}/apps/rigcal)
   target_compile_definitions(test_record PRIVATE RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>")
+  target_compile_definitions(test_record PRIVATE RIGCAL_EXE_PREFIX="${rigcal_exe_prefix}")
   add_dependencies(test_record rigcal_cli)
   rigcal_cli_test(cli_triangulate)
   add_subdirectory(bench)
@@ -87,6 +88,9 @@ if(NOT RIGCAL_SANITIZE)
   add_test(NAME install_consumer COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run.sh
                                          ${PROJECT_BINARY_DIR})
   set_tests_properties(install_consumer PROPERTIES LABELS "install" TIMEOUT 300)
+  # A cross-built tree's consumer is built for the target too and run under its emulator.
+  list(JOIN CMAKE_CROSSCOMPILING_EMULATOR " " rigcal_consumer_emulator)
+  set_tests_properties(install_consumer PROPERTIES ENVIRONMENT "RIGCAL_EMULATOR=${rigcal_consumer_emulator}")
 endif()
 
 if(RIGCAL_FUZZ)

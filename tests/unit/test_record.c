@@ -149,8 +149,26 @@ typedef struct {
     char err[4096];
 } run_t;
 
-/* Runs rigcal with `argv` (argv[0] ignored); `term_after_ms` > 0 sends SIGTERM after that long. */
-static void run_rigcal(run_t *r, const char *const *args, int term_after_ms)
+/* The number of frames `dir`/frames.csv lists so far (lines after the header). */
+static int frames_listed(const char *dir)
+{
+    size_t n;
+    char *csv = slurp(dir, "frames.csv", &n);
+    if (!csv)
+        return 0;
+    int lines = 0;
+    for (size_t i = 0; i < n; i++)
+        lines += csv[i] == '\n';
+    free(csv);
+    return lines > 1 ? lines - 1 : 0;
+}
+
+/* Runs rigcal with `args`, under the cross build's emulator (RIGCAL_EXE_PREFIX, words split at
+ * spaces) when there is one. With `term_dir`, sends SIGTERM `term_after_ms` after the first
+ * frame shows in the recording being written there: counted from the program's first frame,
+ * not from its start, so a slow start (an emulator, a loaded machine) cannot turn the clean stop
+ * into a kill before the program has set up its handler. */
+static void run_rigcal(run_t *r, const char *const *args, const char *term_dir, int term_after_ms)
 {
     char outp[] = "/tmp/rigcal_rec_out_XXXXXX", errp[] = "/tmp/rigcal_rec_err_XXXXXX";
     int fo = mkstemp(outp), fe = mkstemp(errp);
@@ -160,16 +178,27 @@ static void run_rigcal(run_t *r, const char *const *args, int term_after_ms)
     posix_spawn_file_actions_adddup2(&fa, fo, 1);
     posix_spawn_file_actions_adddup2(&fa, fe, 2);
     posix_spawn_file_actions_addopen(&fa, 0, "/dev/null", O_RDONLY, 0);
-    char *argv[16];
+    char prefix[] = RIGCAL_EXE_PREFIX, *save = NULL;
+    char *argv[24];
     int n = 0;
+    for (char *w = strtok_r(prefix, " ", &save); w && n < 8; w = strtok_r(NULL, " ", &save))
+        argv[n++] = w;
     argv[n++] = (char *)RIGCAL_EXE;
-    for (const char *const *a = args; *a && n < 15; a++)
+    for (const char *const *a = args; *a && n < 23; a++)
         argv[n++] = (char *)*a;
     argv[n] = NULL;
     pid_t pid;
-    assert_int_equal(posix_spawn(&pid, RIGCAL_EXE, &fa, NULL, argv, environ), 0);
+    assert_int_equal(posix_spawn(&pid, argv[0], &fa, NULL, argv, environ), 0);
     posix_spawn_file_actions_destroy(&fa);
-    if (term_after_ms > 0) {
+    if (term_dir) {
+        const struct timespec tick = {0, 10000000};
+        int st;
+        for (int waited = 0; frames_listed(term_dir) == 0; waited += 10) {
+            /* Gone before its first frame, or none within a minute: fail, do not hang. */
+            assert_int_equal(waitpid(pid, &st, WNOHANG), 0);
+            assert_true(waited < 60000);
+            nanosleep(&tick, NULL);
+        }
         struct timespec ts = {term_after_ms / 1000, (long)(term_after_ms % 1000) * 1000000};
         nanosleep(&ts, NULL);
         kill(pid, SIGTERM);
@@ -197,7 +226,7 @@ static void round_trip(fixture_t *f, rigcal_image_format_t format, int32_t bits)
     snprintf(in_spec, sizeof in_spec, "replay:%s", in);
     run_t r;
     const char *args[] = {"record", out, in_spec, in_spec, NULL};
-    run_rigcal(&r, args, 0);
+    run_rigcal(&r, args, NULL, 0);
     assert_int_equal(r.status, 0);
     assert_non_null(strstr(r.out, "recorded 20 frames (10 pairs;"));
     assert_non_null(strstr(r.out, "(input ended)"));
@@ -266,7 +295,7 @@ static void test_record_frames_limit_and_one_device(void **state)
     snprintf(spec, sizeof spec, "replay:%s", in);
     run_t r;
     const char *pairs[] = {"record", "--frames", "3", out, spec, spec, NULL};
-    run_rigcal(&r, pairs, 0);
+    run_rigcal(&r, pairs, NULL, 0);
     assert_int_equal(r.status, 0);
     assert_non_null(strstr(r.out, "recorded 6 frames (3 pairs;"));
     size_t n;
@@ -278,7 +307,7 @@ static void test_record_frames_limit_and_one_device(void **state)
     assert_int_equal(lines, 1 + 6);
     free(csv);
     const char *one[] = {"record", out1, spec, NULL};
-    run_rigcal(&r, one, 0);
+    run_rigcal(&r, one, NULL, 0);
     assert_int_equal(r.status, 0);
     assert_non_null(strstr(r.out, "recorded 10 frames of 29x7 GREY"));
 }
@@ -294,7 +323,7 @@ static void test_record_sigterm_stops_cleanly(void **state)
     snprintf(spec, sizeof spec, "replay:%s", in);
     run_t r;
     const char *args[] = {"record", "--paced", out, spec, spec, NULL};
-    run_rigcal(&r, args, 1500);
+    run_rigcal(&r, args, out, 500);
     assert_int_equal(r.status, 0);
     assert_non_null(strstr(r.out, "(stopped by a signal)"));
     rigcal_source_t *s;
@@ -311,7 +340,8 @@ static void test_record_sigterm_stops_cleanly(void **state)
         rigcal_source_requeue(s, &fr);
     }
     assert_int_equal(st, RIGCAL_STATUS_NODEV); /* the end, not a torn line or missing file */
-    /* Paced from the first frame: the pairs of t = 0 and 1 s are due before 1.5 s, not 7 s. */
+    /* Paced from the first frame: stopped 0.5 s after it, so the pairs of t = 0 and perhaps 1 s
+     * are in, not all 8 (unpaced, all 8 are written well within those 0.5 s). */
     assert_true(frames >= 1 && frames < 8);
     rigcal_source_destroy(s);
 }
@@ -324,24 +354,24 @@ static void test_record_bad_input_is_named(void **state)
     new_dir(f, out, sizeof out);
     run_t r;
     const char *missing[] = {"record", out, "/dev/rigcal-no-such-video", NULL};
-    run_rigcal(&r, missing, 0);
+    run_rigcal(&r, missing, NULL, 0);
     assert_int_equal(r.status, 3);
     assert_non_null(strstr(r.err, "/dev/rigcal-no-such-video"));
     /* A device node that is not V4L2 at all. */
     const char *not_capture[] = {"record", out, "/dev/null", NULL};
-    run_rigcal(&r, not_capture, 0);
+    run_rigcal(&r, not_capture, NULL, 0);
     assert_int_equal(r.status, 3);
     assert_non_null(strstr(r.err, "/dev/null: not a V4L2 device"));
     const char *bus[] = {"record", out, "v4l2:platform:rigcal-none", NULL};
-    run_rigcal(&r, bus, 0);
+    run_rigcal(&r, bus, NULL, 0);
     assert_int_equal(r.status, 3);
     assert_non_null(strstr(r.err, "no V4L2 capture node has bus_info 'platform:rigcal-none'"));
     const char *fmt[] = {"record", "--format", "MJPG", out, "/dev/null", NULL};
-    run_rigcal(&r, fmt, 0);
+    run_rigcal(&r, fmt, NULL, 0);
     assert_int_equal(r.status, 2);
     assert_non_null(strstr(r.err, "'MJPG'"));
     const char *three[] = {"record", out, "/dev/null", "/dev/null", "/dev/null", NULL};
-    run_rigcal(&r, three, 0);
+    run_rigcal(&r, three, NULL, 0);
     assert_int_equal(r.status, 2);
     /* No recording was started by any of these. */
     struct stat sb;
@@ -353,7 +383,7 @@ static void test_record_bad_input_is_named(void **state)
     const char *again[] = {"record", in, spec, NULL};
     size_t n0, n1;
     char *before = slurp(in, "frames.csv", &n0);
-    run_rigcal(&r, again, 0);
+    run_rigcal(&r, again, NULL, 0);
     assert_int_equal(r.status, 3);
     assert_non_null(strstr(r.err, "already holds a recording"));
     char *after = slurp(in, "frames.csv", &n1);
@@ -377,7 +407,7 @@ static void test_record_bad_input_is_named(void **state)
     fputs("0,6,9000000000,cam0_0000000006.pgm\n0,4,9000000001,cam0_0000000003.pgm\n", fp);
     fclose(fp);
     const char *holes[] = {"record", out, spec, NULL};
-    run_rigcal(&r, holes, 0);
+    run_rigcal(&r, holes, NULL, 0);
     assert_int_equal(r.status, 0);
     assert_non_null(strstr(r.out, "recorded 4 frames"));
     assert_non_null(strstr(r.out, "4 bad frames or lines of the input were skipped"));
@@ -398,7 +428,7 @@ static void test_record_bad_input_is_named(void **state)
     char out2[160];
     new_dir(f, out2, sizeof out2);
     const char *gone[] = {"record", out2, spec, NULL};
-    run_rigcal(&r, gone, 0);
+    run_rigcal(&r, gone, NULL, 0);
     assert_int_equal(r.status, 3);
     assert_non_null(strstr(r.err, "frames.csv"));
 }
