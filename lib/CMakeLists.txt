@@ -20,6 +20,9 @@ add_library(rigcal
   src/rigfile.c
   src/stereo_matrices.cpp
   src/triangulate.c
+  src/stereo.cpp
+  src/stereo_init.cpp
+  src/stereo_solve.cpp
 )
 add_library(rigcal::rigcal ALIAS rigcal)
 rigcal_target_defaults(rigcal)

@@ -29,3 +29,20 @@ target_include_directories(bench_capture PRIVATE ${PROJECT_SOURCE_DIR}/drivers/s
 target_link_libraries(bench_capture PRIVATE rigcal_capture)
 add_test(NAME bench_capture_smoke COMMAND bench_capture --quick)
 set_tests_properties(bench_capture_smoke PROPERTIES LABELS "bench" TIMEOUT 600)
+# Stereo: rendered rigs, the real detector, rotation/translation error vs truth, solve time.
+add_executable(bench_stereo bench_stereo.c)
+rigcal_target_defaults(bench_stereo)
+target_include_directories(bench_stereo PRIVATE ${PROJECT_SOURCE_DIR}/tests/unit)
+target_link_libraries(bench_stereo PRIVATE rigcal rigcal_render m)
+add_test(NAME bench_stereo_smoke COMMAND bench_stereo --quick)
+set_tests_properties(bench_stereo_smoke PROPERTIES LABELS "bench" TIMEOUT 600)
+# Calibration on rendered sets with known truth: detector + re-corrected fit against the truth.
+# It identifies through the fitted lens as rigcal calibrate does (apps/rigcal/calib_input.c).
+add_executable(bench_calib_render bench_calib_render.c ${PROJECT_SOURCE_DIR}/apps/rigcal/calib_input.c
+                                  ${PROJECT_SOURCE_DIR}/apps/rigcal/cli.c)
+rigcal_target_defaults(bench_calib_render)
+target_include_directories(bench_calib_render PRIVATE ${PROJECT_SOURCE_DIR}/tests/unit
+                                                      ${PROJECT_SOURCE_DIR}/apps/rigcal)
+target_link_libraries(bench_calib_render PRIVATE rigcal rigcal_render rigcal_imageio m)
+add_test(NAME bench_calib_render_smoke COMMAND bench_calib_render --quick)
+set_tests_properties(bench_calib_render_smoke PROPERTIES LABELS "bench" TIMEOUT 900)
