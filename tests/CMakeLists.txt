@@ -22,6 +22,11 @@ function(rigcal_add_test name)
   if(NOT T_TIMEOUT)
     set(T_TIMEOUT 300)
   endif()
+  # The timeouts guard against hangs at native speed; qemu-user runs the code about 12 times
+  # slower (detection: 107 ms per frame emulated, 9.2 ms native; cross/footprint.sh).
+  if(CMAKE_CROSSCOMPILING_EMULATOR)
+    math(EXPR T_TIMEOUT "${T_TIMEOUT} * 10")
+  endif()
   set_tests_properties(${name} PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT ${T_TIMEOUT}
                                           LABELS "unit;${T_LABELS}")
 endfunction()
