@@ -413,7 +413,7 @@ static void add_clutter(scene_t *s, rng_t *rng, size_t count, int w, int h,
 static void shuffle(scene_t *s, rng_t *rng)
 {
     for (size_t k = s->n; k > 1; k--) {
-        size_t j = rng_next(rng) % k;
+        size_t j = (size_t)(rng_next(rng) % k); /* < k: fits a 32-bit size_t */
         rigcal_blob_t tb = s->blobs[k - 1];
         s->blobs[k - 1] = s->blobs[j];
         s->blobs[j] = tb;
