@@ -22,6 +22,11 @@ function(rigcal_add_test name)
   if(NOT T_TIMEOUT)
     set(T_TIMEOUT 300)
   endif()
+  # The timeouts guard against hangs at native speed; qemu-user runs the code about 12 times
+  # slower (detection: 107 ms per frame emulated, 9.2 ms native; cross/footprint.sh).
+  if(CMAKE_CROSSCOMPILING_EMULATOR)
+    math(EXPR T_TIMEOUT "${T_TIMEOUT} * 10")
+  endif()
   set_tests_properties(${name} PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT ${T_TIMEOUT}
                                           LABELS "unit;${T_LABELS}")
 endfunction()
@@ -78,6 +83,7 @@ if(RIGCAL_BUILD_APPS)
   target_sources(test_record PRIVATE ${PROJECT_SOURCE_DIR}/apps/rigcal/record_loop.c)
   target_include_directories(test_record PRIVATE ${PROJECT_SOURCE_DIR}/apps/rigcal)
   target_compile_definitions(test_record PRIVATE RIGCAL_EXE="$<TARGET_FILE:rigcal_cli>")
+  target_compile_definitions(test_record PRIVATE RIGCAL_EXE_PREFIX="${rigcal_exe_prefix}")
   add_dependencies(test_record rigcal_cli)
   rigcal_cli_test(cli_triangulate)
   # rigcal validate's Monte Carlo and the rendered wide-angle set: minutes under a sanitizer.
@@ -109,6 +115,9 @@ if(NOT RIGCAL_SANITIZE)
   add_test(NAME install_consumer COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run.sh
                                          ${PROJECT_BINARY_DIR})
   set_tests_properties(install_consumer PROPERTIES LABELS "install" TIMEOUT 300)
+  # A cross-built tree's consumer is built for the target too and run under its emulator.
+  list(JOIN CMAKE_CROSSCOMPILING_EMULATOR " " rigcal_consumer_emulator)
+  set_tests_properties(install_consumer PROPERTIES ENVIRONMENT "RIGCAL_EMULATOR=${rigcal_consumer_emulator}")
 endif()
 
 if(RIGCAL_FUZZ)
