@@ -468,7 +468,7 @@ static int detect_pairs(pairs_in_t *ps, rigcal_detector_t *det, const rigcal_cam
                 memcpy(p->points[s][k].uv, pts[k].centre, sizeof pts[k].centre);
             }
             p->n_points[s] = res.n_points;
-            snprintf(p->reason[s], sizeof p->reason[s], "%s",
+            snprintf(p->reason[s], sizeof p->reason[s], "%.*s", (int)sizeof p->reason[s] - 1,
                      res.reason[0] ? res.reason : "no circle identified");
         }
         /* A view found in one camera only, or too few circles seen by both. */

@@ -1194,7 +1194,7 @@ static int split(const char *s, size_t n, char sep, token_t *head, token_t *rest
 /* `R:C:V[:W]` into row, col and one or two numbers. Returns the count of numbers, or 0. */
 static int parse_site(const token_t *t, int32_t *row, int32_t *col, double *v, double *w)
 {
-    token_t a, b, c, d, rest;
+    token_t a, b, c, d = {0}, rest;
     if (!split(t->s, t->n, ':', &a, &rest) || !split(rest.s, rest.n, ':', &b, &rest))
         return 0;
     int count = 1;

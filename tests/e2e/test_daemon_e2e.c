@@ -295,7 +295,7 @@ static void partial_recording(char *out, size_t cap, const fixture_t *f, int pai
     snprintf(out, cap, "%s/partial-%d", f->dir, pairs);
     assert_int_equal(mkdir(out, 0777), 0);
     FILE *in = fopen(RECORDING "/frames.csv", "r");
-    char path[256];
+    char path[288];
     snprintf(path, sizeof path, "%s/frames.csv", out);
     FILE *o = fopen(path, "w");
     assert_non_null(in);
