@@ -539,7 +539,7 @@ static rigcal_status_t v4l2_dequeue(rigcal_source_t *s, rigcal_frame_t *frame, i
         }
         if (e == ENODEV)
             return rigcal_source_fail_(s, RIGCAL_LOG_ERROR, RIGCAL_STATUS_NODEV,
-                                       "%s: device gone (unplugged?)", v->path);
+                                       "%s: device gone (ENODEV: unplugged?)", v->path);
         if (e != EAGAIN)
             return sys_fail(s, "VIDIOC_DQBUF");
         if (poll_error)

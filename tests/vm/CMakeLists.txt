@@ -16,10 +16,20 @@ target_include_directories(vm_capture PRIVATE ${PROJECT_SOURCE_DIR}/apps/rigcal
 target_link_libraries(vm_capture PRIVATE $<TARGET_FILE:rigcal_capture> $<TARGET_FILE:rigcal>)
 add_dependencies(vm_capture rigcal_capture rigcal)
 target_link_options(vm_capture PRIVATE -static)
-set_target_properties(vm_capture PROPERTIES LINKER_LANGUAGE C)
+# The rig file the daemon test starts from is saved by the library, whose rig derivation is C++
+# (Eigen only): libstdc++ links statically too.
+set_target_properties(vm_capture PROPERTIES LINKER_LANGUAGE CXX)
+# The daemon test runs the rigcal program itself inside the VM: the script packs it with its
+# shared libraries.
+if(TARGET rigcal_cli)
+  add_dependencies(vm_capture rigcal_cli)
+  set(vm_daemon $<TARGET_FILE:rigcal_cli>)
+else()
+  set(vm_daemon)
+endif()
 add_test(NAME vm_capture
          COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/run-vm-tests.sh $<TARGET_FILE:vm_capture>
-                 ${CMAKE_CURRENT_BINARY_DIR}/cache)
+                 ${CMAKE_CURRENT_BINARY_DIR}/cache vivid ${vm_daemon})
 set_tests_properties(vm_capture PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 900 LABELS "vm"
                                             RESOURCE_LOCK vm)
 

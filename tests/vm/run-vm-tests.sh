@@ -2,10 +2,11 @@
 # SPDX-License-Identifier: MIT
 # Runs a capture test program against the real vivid driver: Debian's kernel under QEMU (TCG).
 #
-#   run-vm-tests.sh TEST_PROGRAM CACHE_DIR [libcamera]
+#   run-vm-tests.sh TEST_PROGRAM CACHE_DIR [vivid|libcamera] [PROGRAM...]
 #
 # TEST_PROGRAM is a statically linked binary (vm_capture) that runs in a bare initramfs with
-# vivid loaded. With "libcamera" it is instead a normal (dynamic) binary run in a chroot of this
+# vivid loaded; each further PROGRAM (the rigcal program, for the daemon test) is packed at
+# /NAME with the shared libraries ldd finds for it, at their own paths. With "libcamera" it is instead a normal (dynamic) binary run in a chroot of this
 # machine's root, shared read-only over virtio-9p, with vimc loaded and systemd-udevd running
 # (libcamera only sees devices udev has processed); Debian's kernel has no vimc, so it is built
 # here from linux-source-6.1 (fetched with apt, the kernel's own version) against the installed
@@ -18,6 +19,8 @@ set -euo pipefail
 prog=${1:?usage: run-vm-tests.sh TEST_PROGRAM CACHE_DIR}
 cache=${2:?usage: run-vm-tests.sh TEST_PROGRAM CACHE_DIR}
 mode=${3:-vivid}
+shift $(( $# < 3 ? $# : 3 ))
+extras=("$@")
 skip() { echo "SKIP: $*" >&2; exit 77; }
 
 for tool in qemu-system-x86_64 cpio depmod modprobe apt-cache apt-get dpkg-deb gzip; do
@@ -86,6 +89,16 @@ root="$work/root"
 mkdir -p "$root/bin" "$root/mod" "$root/proc" "$root/sys" "$root/dev" "$root/tmp"
 cp "$busybox" "$root/bin/busybox"
 [ "$mode" = libcamera ] || cp "$prog" "$root/test"
+for extra in ${extras[@]+"${extras[@]}"}; do
+    [ -x "$extra" ] || { echo "FAIL: $extra is not executable" >&2; exit 1; }
+    cp "$extra" "$root/$(basename "$extra")"
+    # "libX.so => /path (addr)" and the loader's "/lib64/ld-linux-x86-64.so.2 (addr)".
+    libs=$( (ldd "$extra" || true) | awk '$2 == "=>" && $3 ~ /^\// { print $3 } $1 ~ /^\// { print $1 }')
+    for lib in $libs; do
+        mkdir -p "$root$(dirname "$lib")"
+        cp -L "$lib" "$root$lib"
+    done
+done
 
 # The modules in load order, as modprobe resolves their dependencies (mc, videodev, ...).
 modules=()
@@ -163,7 +176,7 @@ timeout 600 qemu-system-x86_64 -accel tcg,thread=multi -cpu max -m 1024 -smp 2 \
     < /dev/null > "$log" 2>&1 || status=$?
 tr -d '\r' < "$log" > "$log.txt"
 [ -z "${RIGCAL_VM_LOG:-}" ] || cp "$log.txt" "$RIGCAL_VM_LOG" # the whole console, to debug
-grep -v '^\[' "$log.txt" | grep -E 'FAIL|vivid:|single stream|stereo:|record:|loopback:|libcamera|RIGCAL-VM|insmod|mount' >&2 || true
+grep -v '^\[' "$log.txt" | grep -E 'FAIL|vivid:|single stream|stereo:|record:|loopback:|daemon:|libcamera|RIGCAL-VM|insmod|mount' >&2 || true
 if [ $status -ne 0 ]; then
     echo "FAIL: qemu exited with $status" >&2
     tail -20 "$log.txt" >&2

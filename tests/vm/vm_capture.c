@@ -9,14 +9,18 @@
 #include <time.h>
 #include <unistd.h>
 
+#include <dirent.h>
 #include <linux/v4l2-dv-timings.h>
 #include <linux/videodev2.h>
+#include <signal.h>
 #include <sys/mman.h>
 #include <sys/stat.h>
+#include <sys/wait.h>
 
 #include "record_loop.h"
 #include "rigcal/capture.h"
 #include "rigcal/recording.h"
+#include "rigcal/rigfile.h"
 #include "rigcal/sync.h"
 #include "rigcal/v4l2.h"
 #include "vm_check.h"
@@ -605,6 +609,256 @@ static void test_vm_loopback_bit_exact(const char *cap_dev, const char *bus_info
     close(cfd);
 }
 
+/* ---- rigcal run (the daemon) on the two vivid cameras, one of them unplugged ---------------- */
+
+#define DAEMON_EXE "/rigcal" /* packed beside this program by run-vm-tests.sh */
+#define DAEMON_DIR "/tmp/daemon"
+#define DAEMON_RIG DAEMON_DIR "/rig.yaml"
+#define DAEMON_STATUS DAEMON_DIR "/status"
+#define DAEMON_ERR "/tmp/daemon.err"
+#define DAEMON_OUT "/tmp/daemon.out"
+
+/* The whole of a small file ("" when it cannot be read); returns its length. */
+static size_t slurp(char *buf, size_t cap, const char *path)
+{
+    FILE *f = fopen(path, "rb");
+    size_t n = f ? fread(buf, 1, cap - 1, f) : 0;
+    buf[n] = '\0';
+    if (f)
+        fclose(f);
+    return n;
+}
+
+/* The daemon's status line: its state (copied) and its pair count; -1 when unreadable. */
+static long status_pairs(char *state, size_t cap)
+{
+    char line[2048];
+    state[0] = '\0';
+    if (!slurp(line, sizeof line, DAEMON_STATUS))
+        return -1;
+    const char *s = strstr(line, "state="), *p = strstr(line, " pairs=");
+    if (!s || !p)
+        return -1;
+    s += 6;
+    size_t n = strcspn(s, " \n");
+    snprintf(state, cap, "%.*s", (int)(n < cap ? n : cap - 1), s);
+    return strtol(p + 7, NULL, 10);
+}
+
+/* Thread CPU time of a process (user + system) in seconds, from /proc. */
+static double process_cpu_s(pid_t pid)
+{
+    char path[64], buf[1024];
+    snprintf(path, sizeof path, "/proc/%d/stat", (int)pid);
+    if (!slurp(buf, sizeof buf, path))
+        return -1;
+    const char *p = strrchr(buf, ')'); /* the command name may hold spaces */
+    unsigned long utime = 0, stime = 0;
+    if (!p || sscanf(p + 2, "%*c %*d %*d %*d %*d %*d %*u %*u %*u %*u %*u %lu %lu", &utime,
+                     &stime) != 2)
+        return -1;
+    return (double)(utime + stime) / (double)sysconf(_SC_CLK_TCK);
+}
+
+/* Waits until the daemon's stderr holds `text` (1) or `seconds` pass or it exits (0). */
+static int wait_for_log(pid_t pid, const char *text, double seconds)
+{
+    static char err[65536];
+    int64_t end = now_ns() + (int64_t)(seconds * 1e9);
+    while (now_ns() < end) {
+        slurp(err, sizeof err, DAEMON_ERR);
+        if (strstr(err, text))
+            return 1;
+        if (waitpid(pid, NULL, WNOHANG) == pid)
+            return 0;
+        usleep(50000);
+    }
+    return 0;
+}
+
+/* Waits until the status file reports at least `pairs` pairs in `state`; returns the count. */
+static long wait_for_pairs(pid_t pid, const char *state, long pairs, double seconds)
+{
+    char now[32];
+    long n = -1;
+    int64_t end = now_ns() + (int64_t)(seconds * 1e9);
+    while (now_ns() < end) {
+        n = status_pairs(now, sizeof now);
+        if (n >= pairs && !strcmp(now, state))
+            return n;
+        if (kill(pid, 0) != 0)
+            break;
+        usleep(100000);
+    }
+    return n;
+}
+
+/* A rig for the 320x180 cameras, as a restart of the daemon finds it: saved by the library. */
+static int write_rig(void)
+{
+    rigcal_rig_t rig;
+    memset(&rig, 0, sizeof rig);
+    rigcal_rig_info_t info;
+    rigcal_rig_info_init(&info);
+    if (rigcal_camera_init(&rig.left, RIGCAL_MODEL_BROWN5, 320, 180, 310, 311, 161.5, 89.5) ||
+        rigcal_camera_init(&rig.right, RIGCAL_MODEL_BROWN5, 320, 180, 309, 310, 158.5, 90.5))
+        return -1;
+    rig.left.dist[0] = -0.12;
+    rig.right.dist[0] = -0.11;
+    double rt[6] = {0.01, -0.02, 0.005, -60.0, 0.4, 0.2};
+    memcpy(rig.rt_right_left, rt, sizeof rt);
+    rig.rms_px = 0.15;
+    snprintf(info.source, sizeof info.source, "vm_capture: the previous rig");
+    rigcal_file_error_t ferr;
+    memset(&ferr, 0, sizeof ferr);
+    if (rigcal_rig_derive(&rig) != RIGCAL_STATUS_OK ||
+        rigcal_rig_save(&ferr, DAEMON_RIG, &rig, &info) != RIGCAL_STATUS_OK) {
+        printf("daemon: cannot write the rig: %s\n", ferr.message);
+        return -1;
+    }
+    return 0;
+}
+
+/* `rigcal run` streams from both cameras and watches the rig it found at --out. The right camera
+ * is unplugged (vivid's Disconnect: poll gives POLLERR, DQBUF ENODEV): the daemon says so on
+ * stderr and in its status file, naming the device, closes both cameras and opens them again;
+ * vivid reconnects once its last handle is closed, so the daemon streams on. Unplugged a second
+ * time while this test holds a handle on it (vivid then stays disconnected), the daemon retries
+ * without spinning and gives up after --reconnect-timeout with exit status 5 (README). Through
+ * all of it the rig file stays byte for byte the same, and nothing else is left beside it. */
+static void test_vm_daemon_unplug(const char *left, const char *right)
+{
+    int64_t t_start = now_ns();
+    CHECK(access(DAEMON_EXE, X_OK) == 0, "%s is not in the VM (run-vm-tests.sh packs it)",
+          DAEMON_EXE);
+    mkdir(DAEMON_DIR, 0777);
+    if (access(DAEMON_EXE, X_OK) != 0 || write_rig() != 0) {
+        CHECK(0, "no daemon test");
+        return;
+    }
+    static char before[65536], after[65536];
+    size_t n_before = slurp(before, sizeof before, DAEMON_RIG);
+    CHECK(n_before > 100 && n_before < sizeof before - 1, "rig file %zu bytes", n_before);
+
+    /* vivid streams 320x180 at 5 fps here (200 ms): pairs are frames within 80 ms. */
+    const char *argv[] = {DAEMON_EXE, "run", "--target", "agrid:9x6:25:7", "--left", left,
+                          "--right", right, "--size", "320x180", "--sync-tolerance-ms", "80",
+                          "--reconnect-timeout", "3", "--out", DAEMON_RIG, "--status-file",
+                          DAEMON_STATUS, NULL};
+    pid_t pid = fork();
+    if (pid == 0) {
+        int fo = open(DAEMON_OUT, O_WRONLY | O_CREAT | O_TRUNC, 0644);
+        int fe = open(DAEMON_ERR, O_WRONLY | O_CREAT | O_TRUNC, 0644);
+        dup2(fo, 1);
+        dup2(fe, 2);
+        execv(DAEMON_EXE, (char *const *)argv);
+        _exit(127);
+    }
+    CHECK(pid > 0, "fork");
+    if (pid <= 0)
+        return;
+
+    /* Streaming and watching the rig it loaded. */
+    long p0 = wait_for_pairs(pid, "watching", 3, 30);
+    CHECK(p0 >= 3, "no pairs while watching (status pairs %ld)", p0);
+    CHECK(wait_for_log(pid, "loaded " DAEMON_RIG, 1), "the daemon did not load the rig");
+
+    /* Unplugged: vivid keeps the node but refuses it until its last handle closes. */
+    int64_t t_unplug = now_ns();
+    CHECK(set_control(right, "Disconnect", 1) == 0, "disconnect control");
+    char want[128];
+    snprintf(want, sizeof want, "camera lost: %s: device gone (ENODEV: unplugged?)", right);
+    CHECK(wait_for_log(pid, want, 10), "no '%s' on stderr", want);
+    double lost_s = (double)(now_ns() - t_unplug) * 1e-9;
+    CHECK(wait_for_log(pid, "cameras are back", 10), "the daemon did not open the cameras again");
+    double back_s = (double)(now_ns() - t_unplug) * 1e-9;
+    long p1 = wait_for_pairs(pid, "watching", p0 + 3, 30);
+    CHECK(p1 >= p0 + 3, "no pairs after the reconnect (status pairs %ld, %ld before)", p1, p0);
+
+    /* Unplugged again, and kept away: this handle stops vivid from reconnecting. */
+    int hold = open(right, O_RDWR);
+    CHECK(hold >= 0, "open %s", right);
+    double cpu0 = process_cpu_s(pid);
+    int64_t t_gone = now_ns();
+    CHECK(set_control(right, "Disconnect", 1) == 0, "disconnect control");
+    char state[32] = "";
+    int saw_lost = 0;
+    int status = -1;
+    double cpu1 = -1;
+    while (now_ns() - t_gone < 20000000000ll) {
+        if (!saw_lost && status_pairs(state, sizeof state) >= 0 && !strcmp(state, "camera-lost")) {
+            saw_lost = 1;
+            static char line[2048];
+            slurp(line, sizeof line, DAEMON_STATUS);
+            CHECK(strstr(line, right) && strstr(line, "ENODEV"),
+                  "status file does not name the device and ENODEV: %s", line);
+        }
+        double c = process_cpu_s(pid);
+        if (c >= 0)
+            cpu1 = c;
+        if (waitpid(pid, &status, WNOHANG) == pid)
+            break;
+        usleep(50000);
+    }
+    double gone_s = (double)(now_ns() - t_gone) * 1e-9;
+    if (hold >= 0)
+        close(hold);
+    if (status < 0) {
+        CHECK(0, "the daemon did not exit within 20 s of the camera staying gone");
+        kill(pid, SIGKILL);
+        waitpid(pid, &status, 0);
+    }
+    CHECK(saw_lost, "the status file never said state=camera-lost");
+    CHECK(WIFEXITED(status) && WEXITSTATUS(status) == 5, "exit status %d (want 5: camera lost)",
+          WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status));
+    /* Waiting for a camera must not spin: 3 s of retries (4 a second) cost a fraction of that. */
+    double cpu = cpu1 - cpu0;
+    CHECK(cpu0 >= 0 && cpu1 >= 0 && cpu < 0.5 * gone_s, "daemon CPU %.2f s in %.2f s gone", cpu,
+          gone_s);
+    static char err[65536];
+    slurp(err, sizeof err, DAEMON_ERR);
+    snprintf(want, sizeof want, "a camera is gone for over 3 s: %s", right);
+    CHECK(strstr(err, want) != NULL, "no '%s' on stderr", want);
+    static char line[2048];
+    slurp(line, sizeof line, DAEMON_STATUS);
+    CHECK(strstr(line, "state=failed") && strstr(line, right), "final status: %s", line);
+
+    /* The previous rig, byte for byte, and no temporary file beside it. */
+    size_t n_after = slurp(after, sizeof after, DAEMON_RIG);
+    CHECK(n_after == n_before && !memcmp(before, after, n_before), "rig file changed (%zu -> %zu)",
+          n_before, n_after);
+    DIR *dir = opendir(DAEMON_DIR);
+    int others = 0;
+    struct dirent *e;
+    while (dir && (e = readdir(dir))) {
+        if (strcmp(e->d_name, ".") && strcmp(e->d_name, "..") && strcmp(e->d_name, "rig.yaml") &&
+            strcmp(e->d_name, "status")) {
+            printf("daemon: left beside the rig: %s\n", e->d_name);
+            others++;
+        }
+    }
+    if (dir)
+        closedir(dir);
+    CHECK(others == 0, "%d other files in %s", others, DAEMON_DIR);
+    printf("daemon: %ld pairs watching, unplug reported after %.2f s, back after %.2f s, %ld "
+           "pairs; gone for good: exit %d after %.2f s, %.2f s CPU; rig unchanged: %s; %.1f s "
+           "in all\n",
+           p0, lost_s, back_s, p1, WIFEXITED(status) ? WEXITSTATUS(status) : -1, gone_s, cpu,
+           n_after == n_before && !memcmp(before, after, n_before) ? "yes" : "no",
+           (double)(now_ns() - t_start) * 1e-9);
+    /* What a supervisor reads: the daemon's lines about the camera. */
+    for (const char *l = err; l && *l; l = strchr(l, '\n') ? strchr(l, '\n') + 1 : NULL) {
+        size_t len = strcspn(l, "\n");
+        if (memmem(l, len, "camera", 6) && memmem(l, len, "error", 5))
+            printf("daemon: stderr: %.*s\n", (int)len, l);
+    }
+    if (failures) {
+        printf("daemon stderr:\n%s\n", err);
+        slurp(err, sizeof err, DAEMON_OUT);
+        printf("daemon stdout:\n%s\n", err);
+    }
+}
+
 int main(void)
 {
     char left[64], right[64];
@@ -620,6 +874,7 @@ int main(void)
     test_vm_single_stream(left);
     test_vm_stereo_pairs(left, right);
     test_vm_record_stereo_then_replay(left, right);
+    test_vm_daemon_unplug(left, right);
     test_vm_loopback_bit_exact(left, "platform:vivid-000");
     test_vm_error_injection(right);
     printf("RIGCAL-VM-RESULT checks=%d failures=%d\n", checks, failures);

@@ -85,6 +85,17 @@ static const char *name_of(const daemon_capture_t *c, int side)
     return side ? c->right_device : c->left_device;
 }
 
+/* "NAME: WHAT: WHY", without NAME twice: a V4L2 source's reason starts with its device path. */
+static void describe(char *msg, size_t msg_size, const daemon_capture_t *c, int side,
+                     const char *what, const char *why)
+{
+    const char *name = name_of(c, side);
+    size_t n = strlen(name);
+    if (!strncmp(why, name, n) && why[n] == ':')
+        why += n + (why[n + 1] == ' ' ? 2 : 1);
+    snprintf(msg, msg_size, "%s: %s%s%s", name, what ? what : "", what && why[0] ? ": " : "", why);
+}
+
 /* Opens, configures and starts both sources, then the pairer. */
 static rigcal_status_t start_all(daemon_capture_t *c, char *msg, size_t msg_size)
 {
@@ -102,9 +113,7 @@ static rigcal_status_t start_all(daemon_capture_t *c, char *msg, size_t msg_size
         if (st == RIGCAL_STATUS_OK)
             st = rigcal_source_start(s);
         if (st != RIGCAL_STATUS_OK) {
-            const char *why = rigcal_source_error(s);
-            snprintf(msg, msg_size, "%s: %s%s%s", name_of(c, side), rigcal_strerror(st),
-                     why[0] ? ": " : "", why);
+            describe(msg, msg_size, c, side, rigcal_strerror(st), rigcal_source_error(s));
             return st;
         }
     }
@@ -196,7 +205,7 @@ rigcal_status_t daemon_capture_next(daemon_capture_t *c, daemon_pair_t *pair, in
         for (int side = 0; side < 2; side++) {
             const char *why = rigcal_source_error(c->src[side]);
             if (!strcmp(rigcal_source_state_name(c->src[side]), "failed")) {
-                snprintf(msg, msg_size, "%s: %s", name_of(c, side), why[0] ? why : "gone");
+                describe(msg, msg_size, c, side, NULL, why[0] ? why : "gone");
                 break;
             }
         }
