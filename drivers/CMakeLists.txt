@@ -55,7 +55,8 @@ if(RIGCAL_CAPTURE_LIBCAMERA)
   set(RIGCAL_LIBCAMERA_NOTE "libcamera ${LIBCAMERA_VERSION} capture backend; tested against \
 libcamera's vimc pipeline in the VM suite (vimc built from linux-source: Debian's kernel lacks \
 it; vimc gives only RGB888/BGR888, so the luma formats are tested by unit tests); camera removal \
-is untested (libcamera 0.0.3 reported no removal of vimc there)")
+is untested: libcamera reports removal only for UVC cameras, its vimc pipeline registers no \
+hot-unplug")
 else()
   set(RIGCAL_LIBCAMERA_NOTE "libcamera capture backend (needs libcamera-dev)")
 endif()

@@ -116,9 +116,12 @@ int main(void)
         check_frames(s, &cfg, 4);
 
     /* Closed (the camera released) and opened again: the same source streams again. Unplugging
-     * is not tested: after the vimc driver is unbound, libcamera 0.0.3 here logs a failed
+     * is not tested: libcamera reports a removal only for media devices a pipeline handler
+     * registers for hot-unplug (PipelineHandler::hotplugMediaDevice), which only the UVC
+     * pipeline does. After the vimc driver is unbound, libcamera 0.0.3 here logs a failed
      * QBUF (ENODEV), completes no request and reports no removal within 30 s, and its
-     * Camera::stop then aborts the process (assertion queuedRequests_.empty()). */
+     * Camera::stop then aborts the process (assertion queuedRequests_.empty()): vimc's stop
+     * calls STREAMOFF, which fails with ENODEV before the queued buffers are given back. */
     CHECK(rigcal_source_close(s) == RIGCAL_STATUS_OK, "close");
     CHECK(!strcmp(rigcal_source_state_name(s), "closed"), "state %s", rigcal_source_state_name(s));
     st = rigcal_source_open(s);
