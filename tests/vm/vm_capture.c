@@ -304,7 +304,10 @@ static void test_vm_record_stereo_then_replay(const char *left_dev, const char *
     record_params_init(&rp);
     rp.max_frames = 20;
     rp.measure_offset = 1;
-    rp.sync.tolerance_ns = 5000000; /* vivid's stamps are nominal: the residual skew is small */
+    /* vivid's two threads stamp with jitter under emulation (skew up to 18 ms seen on a loaded
+     * host, with 5 ms the run lost its pairs); a pairing is right while the tolerance stays below
+     * half the 200 ms period minus that jitter. */
+    rp.sync.tolerance_ns = 40000000;
     rp.on_frame = remember_frame;
     rp.user = &rec;
     record_result_t rr;
@@ -740,9 +743,10 @@ static void test_vm_daemon_unplug(const char *left, const char *right)
     size_t n_before = slurp(before, sizeof before, DAEMON_RIG);
     CHECK(n_before > 100 && n_before < sizeof before - 1, "rig file %zu bytes", n_before);
 
-    /* vivid streams 320x180 at 5 fps here (200 ms): pairs are frames within 80 ms. */
+    /* Paired by sequence number: both vivid streams count from 0 at their start, whatever the
+     * phase between them (each reopen sets a new one, up to half a 200 ms period here). */
     const char *argv[] = {DAEMON_EXE, "run", "--target", "agrid:9x6:25:7", "--left", left,
-                          "--right", right, "--size", "320x180", "--sync-tolerance-ms", "80",
+                          "--right", right, "--size", "320x180", "--sync-sequence",
                           "--reconnect-timeout", "3", "--out", DAEMON_RIG, "--status-file",
                           DAEMON_STATUS, NULL};
     pid_t pid = fork();
@@ -852,6 +856,11 @@ static void test_vm_daemon_unplug(const char *left, const char *right)
         if (memmem(l, len, "camera", 6) && memmem(l, len, "error", 5))
             printf("daemon: stderr: %.*s\n", (int)len, l);
     }
+    static char out[16384];
+    slurp(out, sizeof out, DAEMON_OUT);
+    const char *pairs_line = strstr(out, "frame pairs");
+    if (pairs_line)
+        printf("daemon: stdout: %.*s\n", (int)strcspn(pairs_line, "\n"), pairs_line);
     if (failures) {
         printf("daemon stderr:\n%s\n", err);
         slurp(err, sizeof err, DAEMON_OUT);
