@@ -22,6 +22,7 @@ struct daemon_capture {
     rigcal_frame_pair_t held;
     int holding;
     int ended;
+    int lost[2]; /* the side gave NODEV: reopening tries it first */
     int32_t width, height;
     uint64_t pairs_before, unpaired_before, dropped_before; /* counts of earlier pairers */
 };
@@ -206,6 +207,7 @@ rigcal_status_t daemon_capture_next(daemon_capture_t *c, daemon_pair_t *pair, in
             const char *why = rigcal_source_error(c->src[side]);
             if (!strcmp(rigcal_source_state_name(c->src[side]), "failed")) {
                 describe(msg, msg_size, c, side, NULL, why[0] ? why : "gone");
+                c->lost[side] = 1;
                 break;
             }
         }
@@ -261,9 +263,24 @@ int daemon_capture_is_replay(const daemon_capture_t *c)
 rigcal_status_t daemon_capture_reopen(daemon_capture_t *c, char *msg, size_t msg_size)
 {
     stop_all(c);
+    /* While the lost camera cannot even be opened, the other one stays closed rather than being
+     * started and stopped again at every try. */
+    for (int side = 0; side < 2; side++) {
+        if (!c->lost[side])
+            continue;
+        rigcal_status_t st = rigcal_source_open(c->src[side]);
+        if (st != RIGCAL_STATUS_OK) {
+            describe(msg, msg_size, c, side, rigcal_strerror(st),
+                     rigcal_source_error(c->src[side]));
+            return st;
+        }
+        rigcal_source_close(c->src[side]);
+    }
     rigcal_status_t st = start_all(c, msg, msg_size);
     if (st != RIGCAL_STATUS_OK)
         stop_all(c);
+    else
+        c->lost[0] = c->lost[1] = 0;
     return st;
 }
 

@@ -56,7 +56,8 @@ void daemon_capture_size(const daemon_capture_t *c, int32_t *width, int32_t *hei
 /* Nonzero for a replayed recording. */
 int daemon_capture_is_replay(const daemon_capture_t *c);
 
-/* After NODEV from cameras: closes everything and tries to open and start both again. OK when
+/* After NODEV from cameras: closes everything and tries to open and start both again (the one
+ * that was lost first: the other is not restarted while it cannot be opened). OK when
  * both are back; otherwise the status of the one that is not (try again later). */
 rigcal_status_t daemon_capture_reopen(daemon_capture_t *c, char *msg, size_t msg_size);
 
