@@ -91,7 +91,9 @@ cp "$busybox" "$root/bin/busybox"
 [ "$mode" = libcamera ] || cp "$prog" "$root/test"
 for extra in ${extras[@]+"${extras[@]}"}; do
     [ -x "$extra" ] || { echo "FAIL: $extra is not executable" >&2; exit 1; }
-    cp "$extra" "$root/$(basename "$extra")"
+    # Without its debug sections (the rigcal program: 121 MB with them, 40 MB more initramfs).
+    strip --strip-debug -o "$root/$(basename "$extra")" "$extra" 2>/dev/null ||
+        cp "$extra" "$root/$(basename "$extra")"
     # "libX.so => /path (addr)" and the loader's "/lib64/ld-linux-x86-64.so.2 (addr)".
     libs=$( (ldd "$extra" || true) | awk '$2 == "=>" && $3 ~ /^\// { print $3 } $1 ~ /^\// { print $1 }')
     for lib in $libs; do
