@@ -2,7 +2,9 @@
 /* `rigcal run` end to end on the bundled rig recording: the rig comes out close to the truth,
  * a restart watches the rig it finds, a rig knocked by 0.1 degrees is flagged, and the faults
  * of issue 7 (recording end / camera gone, unwritable folder, full disk, target never shown,
- * signals, SIGKILL at random moments) stop cleanly or go on, never damaging the rig file. */
+ * signals, SIGKILL at random moments) stop cleanly or go on, never damaging the rig file. A real
+ * camera unplugged mid-run (V4L2 ENODEV, reopen, exit 5) is tested on vivid inside the VM:
+ * test_vm_daemon_unplug in tests/vm/vm_capture.c. */
 #include <setjmp.h>
 #include <stdarg.h>
 #include <stddef.h>
