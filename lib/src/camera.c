@@ -2,8 +2,11 @@
 /* Camera intrinsics: model list, parameter vectors, OpenCV distortion, projection, Jacobians. */
 #include "rigcal/camera.h"
 
+#include "camera_internal.h"
+
 #include <float.h>
 #include <math.h>
+#include <stdint.h>
 #include <string.h>
 
 /* fx fy cx cy skew precede the distortion coefficients in every intrinsic vector. */
@@ -430,6 +433,123 @@ static rigcal_status_t undistort_core(double p[2], distortion_t *out, const doub
     return undistort_newton(p, out, k, 0, target);
 }
 
+/* ---- Many pixels at once: the radial-only case in blocks ---------------------------------------
+ * For a radial-only brown5 lens (the case radial_start certifies) the steps the scalar path takes
+ * for almost every pixel are fixed: the series, one or two Halley steps, the certificate, one
+ * evaluation of the distortion that shows the residual at rounding level (so no Newton step and
+ * no polish) and the fold-over checks. UNPROJECT_BLOCK pixels go through exactly these steps side
+ * by side, without branches (the compiler may vectorise them): a step the scalar path would not
+ * take is masked out, so each result has the scalar path's bits. A pixel that needs anything else
+ * (a third Halley step, no certificate, Newton steps, the polish, a failed check) is redone by the
+ * scalar path. */
+#define UNPROJECT_BLOCK 8
+
+/* Pixels to the distorted normalised targets, the inverse of the upper-triangular K, as in
+ * camera_unproject_checked. */
+static void pixel_target(double target[2], const rigcal_camera_t *c, const double uv[2])
+{
+    target[1] = (uv[1] - c->cy) / c->fy;
+    target[0] = (uv[0] - c->cx - c->skew * target[1]) / c->fx;
+}
+
+/* UNPROJECT_BLOCK pixels of a radial-only brown5 camera. Sets `slow[j]` for the pixels left to
+ * the scalar path; the others get `xy` (block-major pairs). */
+static void unproject_radial_block(double *xy, int64_t slow[UNPROJECT_BLOCK],
+                                   const rigcal_camera_t *c, const double *uv)
+{
+    const double *k = c->dist;
+    const double k1 = k[K1], k2 = k[K2], k3 = k[K3], k11 = k1 * k1;
+    const double b1 = -k1, b2 = 3 * k11 - k2, b3 = -12 * k11 * k1 + 8 * k1 * k2 - k3;
+    const double b4 = 5 * (11 * k11 * k11 - 11 * k11 * k2 + 2 * k1 * k3 + k2 * k2);
+    const double tol2 = UNDISTORT_TOL * UNDISTORT_TOL;
+    double tx[UNPROJECT_BLOCK], ty[UNPROJECT_BLOCK], s0[UNPROJECT_BLOCK], l[UNPROJECT_BLOCK];
+    int64_t ok[UNPROJECT_BLOCK], conv[UNPROJECT_BLOCK];
+    for (int j = 0; j < UNPROJECT_BLOCK; ++j) {
+        double t[2];
+        pixel_target(t, c, uv + 2 * j);
+        tx[j] = t[0];
+        ty[j] = t[1];
+    }
+    for (int j = 0; j < UNPROJECT_BLOCK; ++j) {
+        s0[j] = tx[j] * tx[j] + ty[j] * ty[j];
+        ok[j] = (s0[j] > 0) & (s0[j] <= DBL_MAX);
+        l[j] = 1 + s0[j] * (b1 + s0[j] * (b2 + s0[j] * (b3 + s0[j] * b4)));
+        conv[j] = 0;
+    }
+    /* radial_start's Halley steps; the scalar path stops at the first converged one. */
+    for (int step = 0; step < 2; ++step) {
+        for (int j = 0; j < UNPROJECT_BLOCK; ++j) {
+            const double lj = l[j], u = lj * lj * s0[j];
+            const double radial = 1 + u * (k1 + u * (k2 + u * k3));
+            const double d1 = k1 + u * (2 * k2 + u * 3 * k3);
+            const double d2 = 2 * k2 + u * 6 * k3;
+            const double h = lj * radial - 1, h1 = radial + 2 * u * d1;
+            const double h2 = 2 * lj * s0[j] * (3 * d1 + 2 * u * d2);
+            const double den = h1 * h1 - 0.5 * h * h2;
+            const int64_t good = (h1 > RADIAL_SLOPE_MIN) & (lj > 0) & (den > 0);
+            const int64_t active = conv[j] == 0;
+            const double dl = h * h1 / den, ln = lj - dl;
+            ok[j] &= (active == 0) | good;
+            l[j] = active & good ? ln : lj;
+            conv[j] |= active & good & (fabs(dl) <= 1e-7 * ln);
+        }
+    }
+    for (int j = 0; j < UNPROJECT_BLOCK; ++j) {
+        const double lj = l[j];
+        /* radial_start's certificate, as there. */
+        const double s1 = lj * lj * s0[j], lo = s0[j] < s1 ? s0[j] : s1,
+                     hi = s0[j] < s1 ? s1 : s0[j];
+        const double fp_lo = 1 + lo * (3 * k1 + lo * (5 * k2 + lo * 7 * k3));
+        const double fp_hi = 1 + hi * (3 * k1 + hi * (5 * k2 + hi * 7 * k3));
+        const double g_lo = 6 * k1 + lo * (20 * k2 + lo * 42 * k3);
+        const double g_hi = 6 * k1 + hi * (20 * k2 + hi * 42 * k3);
+        const double gp_lo = 20 * k2 + 84 * k3 * lo, gp_hi = 20 * k2 + 84 * k3 * hi;
+        const double radial0 = 1 + s0[j] * (k1 + s0[j] * (k2 + s0[j] * k3));
+        const int64_t cert = (fp_lo > RADIAL_SLOPE_MIN) & (fp_hi > RADIAL_SLOPE_MIN) &
+                             (radial0 > 0) & (gp_lo * gp_hi >= 0) &
+                             (s0[j] < s1 ? (g_lo <= 0) & (g_hi <= 0) : (g_lo >= 0) & (g_hi >= 0));
+        /* The distortion at the start (distort_newton without the zero tangential terms: the
+         * same values), its residual and the fold-over checks. */
+        const double x = tx[j] * lj, y = ty[j] * lj;
+        const double r2 = x * x + y * y;
+        const double radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        const double dradial = k1 + r2 * (2 * k2 + 3 * r2 * k3);
+        const double ex = x * radial - tx[j], ey = y * radial - ty[j], e2 = ex * ex + ey * ey;
+        const double j00 = radial + 2 * x * x * dradial, j01 = 2 * (x * y) * dradial;
+        const double j11 = radial + 2 * y * y * dradial, slope = radial + 2 * r2 * dradial;
+        const double rounding = 4 * DBL_EPSILON * (1 + fabs(tx[j]) + fabs(ty[j]));
+        const int64_t done = ok[j] & conv[j] & (lj > 0) & (lj <= DBL_MAX) & cert &
+                             (e2 <= tol2) & (e2 <= rounding * rounding) & (radial > 0) &
+                             (slope > 0) & (j00 * j11 - j01 * j01 > 0);
+        slow[j] = !done;
+        xy[2 * j] = x;
+        xy[2 * j + 1] = y;
+    }
+}
+
+void camera_unproject_many(double *xy, rigcal_status_t *status, const rigcal_camera_t *camera,
+                           const double *uv, size_t n)
+{
+    const double *k = camera->dist;
+    const int radial = k[P1] == 0 && k[P2] == 0 && k[K4] == 0 && k[K5] == 0 && k[K6] == 0 &&
+                       (k[K1] != 0 || k[K2] != 0 || k[K3] != 0);
+    size_t i = 0;
+    if (radial) {
+        for (; i + UNPROJECT_BLOCK <= n; i += UNPROJECT_BLOCK) {
+            int64_t slow[UNPROJECT_BLOCK];
+            unproject_radial_block(xy + 2 * i, slow, camera, uv + 2 * i);
+            for (int j = 0; j < UNPROJECT_BLOCK; ++j) {
+                status[i + j] = RIGCAL_STATUS_OK;
+                if (slow[j])
+                    status[i + j] =
+                        camera_unproject_checked(xy + 2 * (i + j), NULL, camera, uv + 2 * (i + j));
+            }
+        }
+    }
+    for (; i < n; ++i)
+        status[i] = camera_unproject_checked(xy + 2 * i, NULL, camera, uv + 2 * i);
+}
+
 rigcal_status_t rigcal_camera_undistort(double undistorted[2], const rigcal_camera_t *camera,
                                         const double distorted[2])
 {
@@ -488,8 +608,7 @@ static rigcal_status_t project_normalised(double uv[2], double d_xy[4], double *
     return RIGCAL_STATUS_OK;
 }
 
-/* Projection of a finite camera-frame point by a checked camera. */
-static rigcal_status_t project_checked(double uv[2], double d_point[6], double *d_params,
+rigcal_status_t camera_project_checked(double uv[2], double d_point[6], double *d_params,
                                        const rigcal_camera_t *camera, const double p[3])
 {
     if (!(p[2] > 0))
@@ -525,7 +644,7 @@ rigcal_status_t rigcal_camera_project(double uv[2], double d_point[6], double *d
 {
     if (!uv || !point || rigcal_camera_check(camera) != RIGCAL_STATUS_OK || !all_finite(point, 3))
         return RIGCAL_STATUS_INVAL;
-    return project_checked(uv, d_point, d_params, camera, point);
+    return camera_project_checked(uv, d_point, d_params, camera, point);
 }
 
 rigcal_status_t rigcal_camera_project_pose(double uv[2], double d_rt[12], double d_point[6],
@@ -539,7 +658,7 @@ rigcal_status_t rigcal_camera_project_pose(double uv[2], double d_rt[12], double
     int chain = d_rt || d_point;
     rigcal_pose_transform(pc, d_rt ? dpc_rt : NULL, d_point ? dpc_point : NULL, rt_camera_frame,
                           point);
-    rigcal_status_t st = project_checked(uv, chain ? duv_pc : NULL, d_params, camera, pc);
+    rigcal_status_t st = camera_project_checked(uv, chain ? duv_pc : NULL, d_params, camera, pc);
     if (st != RIGCAL_STATUS_OK)
         return st;
     /* Chain rule: d uv/d rt = d uv/d pc * d pc/d rt, and likewise for the point. */
@@ -563,11 +682,15 @@ rigcal_status_t rigcal_camera_unproject(double normalised[2], double d_uv[4],
 {
     if (!normalised || !uv || rigcal_camera_check(camera) != RIGCAL_STATUS_OK || !all_finite(uv, 2))
         return RIGCAL_STATUS_INVAL;
+    return camera_unproject_checked(normalised, d_uv, camera, uv);
+}
+
+rigcal_status_t camera_unproject_checked(double normalised[2], double d_uv[4],
+                                         const rigcal_camera_t *camera, const double uv[2])
+{
     const rigcal_camera_t *c = camera;
-    /* Inverse of the upper-triangular K. */
     double target[2];
-    target[1] = (uv[1] - c->cy) / c->fy;
-    target[0] = (uv[0] - c->cx - c->skew * target[1]) / c->fx;
+    pixel_target(target, c, uv);
     double p[2];
     distortion_t d;
     rigcal_status_t st = undistort_core(p, &d, c->dist, target);

@@ -5,6 +5,8 @@
 #include <math.h>
 #include <string.h>
 
+#include "camera_internal.h"
+
 /* Rays closer to parallel than this (sine of the angle between them) meet, if at all, beyond
  * 1e9 baselines: no depth can be told there, so the point is DEGENERATE. */
 #define PARALLEL_SIN 1e-9
@@ -95,6 +97,31 @@ static void transform(double out[3], const double r[9], const double t[3], const
     out[2] = r[6] * v[0] + r[7] * v[1] + r[8] * v[2] + t[2];
 }
 
+static double max_abs4(const double v[4])
+{
+    const double a = fabs(v[0]) > fabs(v[1]) ? fabs(v[0]) : fabs(v[1]);
+    const double b = fabs(v[2]) > fabs(v[3]) ? fabs(v[2]) : fabs(v[3]);
+    return a > b ? a : b;
+}
+
+/* ---- What every point of a call needs, derived once per call from the triangulator ---------- */
+
+typedef struct {
+    const rigcal_triangulator_t *tri;
+    double baseline;  /* |t| */
+    double t_unit[3]; /* t / |t| */
+} rig_consts_t;
+
+static void rig_consts_init(rig_consts_t *rc, const rigcal_triangulator_t *tri)
+{
+    const double *tm = tri->rt_right_left + 3;
+    rc->tri = tri;
+    rc->baseline = sqrt(dot3(tm, tm));
+    const double ib = 1 / rc->baseline;
+    for (int i = 0; i < 3; ++i)
+        rc->t_unit[i] = tm[i] * ib;
+}
+
 /* ---- Pixels to normalised coordinates and back ----------------------------------------------- */
 
 /* Normalised undistorted coordinates of a pixel and, if `d_uv` is not NULL, their derivative with
@@ -104,7 +131,7 @@ static rigcal_status_t normalise(double xy[2], double d_uv[4], const rigcal_came
                                  int distorted, const double uv[2])
 {
     if (distorted)
-        return rigcal_camera_unproject(xy, d_uv, c, uv);
+        return camera_unproject_checked(xy, d_uv, c, uv);
     xy[1] = (uv[1] - c->cy) / c->fy;
     xy[0] = (uv[0] - c->cx - c->skew * xy[1]) / c->fx;
     if (d_uv) {
@@ -122,7 +149,7 @@ static rigcal_status_t reprojection_sq(double *err2, const rigcal_camera_t *c, i
 {
     double q[2];
     if (distorted) {
-        rigcal_status_t st = rigcal_camera_project(q, NULL, NULL, c, p);
+        rigcal_status_t st = camera_project_checked(q, NULL, NULL, c, p);
         if (st != RIGCAL_STATUS_OK)
             return st;
     } else {
@@ -151,12 +178,10 @@ static int rays_parallel(const double d1[3], const double d2[3])
  * sigma2 sigma3 v4 u4^T); with noise a column carries the other vectors at relative size
  * sigma4/sigma_i, and each inverse-iteration step v <- C C^T v shrinks them by (sigma4/sigma_i)^2,
  * so a few steps reach rounding level. No square roots of A^T A's eigenvalues, no SVD sweeps. */
-static rigcal_status_t solve_linear(double xyz[3], const rigcal_triangulator_t *tri,
-                                    const double x1[2], const double x2[2])
+static rigcal_status_t solve_linear(double xyz[3], const rig_consts_t *rc, const double x1[2],
+                                    const double x2[2])
 {
-    const double *r = tri->rotation, *tm = tri->rt_right_left + 3;
-    const double ib = 1 / sqrt(dot3(tm, tm)); /* 1 / baseline */
-    const double t[3] = {tm[0] * ib, tm[1] * ib, tm[2] * ib};
+    const double *r = rc->tri->rotation, *t = rc->t_unit;
     /* Rows 0 and 1 are (-1, 0, x1, 0) and (0, -1, y1, 0); rows 2 and 3 follow. The adjugate is
      * Eberly's Laplace expansion by 2x2 minors ("The Laplace Expansion Theorem", Geometric Tools,
      * 2008); rows 0 and 1's minors are 1, -y1, 0, x1, 0, 0. */
@@ -197,10 +222,12 @@ static rigcal_status_t solve_linear(double xyz[3], const rigcal_triangulator_t *
     }
     if (!(best_n2 > 0) || !isfinite(best_n2))
         return RIGCAL_STATUS_DEGENERATE; /* A of rank 2 or less: no unique solution */
-    double v[4];
-    double inv = 1 / sqrt(best_n2);
+    /* The vectors are scaled to a largest component of 1 (one division, no square root); the
+     * direction, all that is sought, is the same. */
+    double v[4] = {cm[best], cm[4 + best], cm[8 + best], cm[12 + best]};
+    double inv = 1 / max_abs4(v);
     for (int i = 0; i < 4; ++i)
-        v[i] = cm[4 * i + best] * inv;
+        v[i] *= inv;
     double last_change = 1;
     for (int step = 0; step < DLT_MAX_STEPS; ++step) {
         double w[4], u[4];
@@ -209,15 +236,16 @@ static rigcal_status_t solve_linear(double xyz[3], const rigcal_triangulator_t *
         for (int i = 0; i < 4; ++i)
             u[i] = cm[4 * i] * w[0] + cm[4 * i + 1] * w[1] + cm[4 * i + 2] * w[2] +
                    cm[4 * i + 3] * w[3];
-        const double n2 = u[0] * u[0] + u[1] * u[1] + u[2] * u[2] + u[3] * u[3];
-        if (!(n2 > 0) || !isfinite(n2))
+        const double m = max_abs4(u);
+        if (!(m > 0) || !isfinite(m))
             break;
-        inv = 1 / sqrt(n2);
+        inv = 1 / m;
         /* The eigenvector's sign is free; C C^T is positive semi-definite, so u keeps v's. */
         double change = 0;
         for (int i = 0; i < 4; ++i) {
             u[i] *= inv;
-            change = fmax(change, fabs(u[i] - v[i]));
+            const double d = fabs(u[i] - v[i]);
+            change = d > change ? d : change;
             v[i] = u[i];
         }
         /* Each step shrinks the error by about the same factor, change / last_change, so what
@@ -233,10 +261,10 @@ static rigcal_status_t solve_linear(double xyz[3], const rigcal_triangulator_t *
         for (int i = 0; i < 4; ++i)
             v[i] = -v[i];
     }
-    const double nx = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
-    if (!(v[3] > PARALLEL_SIN * nx))
+    const double nx2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2];
+    if (!(v[3] > 0) || !(v[3] * v[3] > PARALLEL_SIN * PARALLEL_SIN * nx2))
         return RIGCAL_STATUS_DEGENERATE;
-    const double scale = 1 / (ib * v[3]);
+    const double scale = rc->baseline / v[3];
     xyz[0] = v[0] * scale;
     xyz[1] = v[1] * scale;
     xyz[2] = v[2] * scale;
@@ -357,8 +385,8 @@ static rigcal_status_t polish_pixel(double p[3], double pr[3], double *cost,
 {
     const double *r = tri->rotation, *t = tri->rt_right_left + 3;
     double ql[2], qr[2], jl[6], jr[6];
-    if (rigcal_camera_project(ql, jl, NULL, &tri->left, p) != RIGCAL_STATUS_OK ||
-        rigcal_camera_project(qr, jr, NULL, &tri->right, pr) != RIGCAL_STATUS_OK)
+    if (camera_project_checked(ql, jl, NULL, &tri->left, p) != RIGCAL_STATUS_OK ||
+        camera_project_checked(qr, jr, NULL, &tri->right, pr) != RIGCAL_STATUS_OK)
         return RIGCAL_STATUS_DEGENERATE;
     /* Rows of d(residual)/d(p): the left image's directly, the right's through R. */
     double j[12];
@@ -386,7 +414,7 @@ static rigcal_status_t polish_pixel(double p[3], double pr[3], double *cost,
     const double q[3] = {p[0] - step[0], p[1] - step[1], p[2] - step[2]};
     double qrt[3], c1, c2;
     transform(qrt, r, t, q);
-    if (!(q[2] > 0) || !(qrt[2] > 0) ||
+    if (!all_finite(q, 3) || !all_finite(qrt, 3) || !(q[2] > 0) || !(qrt[2] > 0) ||
         reprojection_sq(&c1, &tri->left, 1, q, uv_l) != RIGCAL_STATUS_OK ||
         reprojection_sq(&c2, &tri->right, 1, qrt, uv_r) != RIGCAL_STATUS_OK || !(c1 + c2 < *cost))
         return RIGCAL_STATUS_OK;
@@ -435,10 +463,12 @@ static void set_nan(double xyz[3], double *error_px)
 /* Everything but the argument checks of rigcal_triangulate (shared with the batch, so the two
  * give the same bits). Inlined into the batch's loop per method. */
 static inline rigcal_status_t triangulate_one(double xyz[3], double *error_px,
-                                              const rigcal_triangulator_t *tri,
+                                              const rig_consts_t *rc,
                                               rigcal_triangulate_method_t method,
-                                              const double uv_l[2], const double uv_r[2])
+                                              const double uv_l[2], const double uv_r[2],
+                                              const double *pre, rigcal_status_t pre_st)
 {
+    const rigcal_triangulator_t *tri = rc->tri;
     if (!isfinite(uv_l[0]) || !isfinite(uv_l[1]) || !isfinite(uv_r[0]) || !isfinite(uv_r[1])) {
         set_nan(xyz, error_px);
         return RIGCAL_STATUS_INVAL;
@@ -446,9 +476,17 @@ static inline rigcal_status_t triangulate_one(double xyz[3], double *error_px,
     const int distorted = tri->distorted != 0;
     const int want_d = method == RIGCAL_TRIANGULATE_OPTIMAL;
     double x1[2], x2[2], d1[4], d2[4];
-    rigcal_status_t st = normalise(x1, want_d ? d1 : NULL, &tri->left, distorted, uv_l);
-    if (st == RIGCAL_STATUS_OK)
-        st = normalise(x2, want_d ? d2 : NULL, &tri->right, distorted, uv_r);
+    rigcal_status_t st = pre_st;
+    if (pre) {
+        x1[0] = pre[0];
+        x1[1] = pre[1];
+        x2[0] = pre[2];
+        x2[1] = pre[3];
+    } else {
+        st = normalise(x1, want_d ? d1 : NULL, &tri->left, distorted, uv_l);
+        if (st == RIGCAL_STATUS_OK)
+            st = normalise(x2, want_d ? d2 : NULL, &tri->right, distorted, uv_r);
+    }
     if (st != RIGCAL_STATUS_OK) {
         set_nan(xyz, error_px);
         return st == RIGCAL_STATUS_INVAL ? RIGCAL_STATUS_INVAL : RIGCAL_STATUS_NOCONVERGE;
@@ -463,7 +501,7 @@ static inline rigcal_status_t triangulate_one(double xyz[3], double *error_px,
     double p[3];
     switch (method) {
     case RIGCAL_TRIANGULATE_LINEAR:
-        st = solve_linear(p, tri, x1, x2);
+        st = solve_linear(p, rc, x1, x2);
         break;
     case RIGCAL_TRIANGULATE_OPTIMAL:
         st = solve_optimal(p, tri, x1, d1, x2, d2);
@@ -523,16 +561,56 @@ rigcal_status_t rigcal_triangulate(double xyz[3], double *error_px,
         set_nan(xyz, error_px);
         return RIGCAL_STATUS_INVAL;
     }
-    return triangulate_one(xyz, error_px, tri, method, uv_left, uv_right);
+    rig_consts_t rc;
+    rig_consts_init(&rc, tri);
+    return triangulate_one(xyz, error_px, &rc, method, uv_left, uv_right, NULL,
+                           RIGCAL_STATUS_OK);
 }
 
 /* The batch loop for one method, so the per-point code is specialised for it. */
 #define BATCH_LOOP(METHOD)                                                                         \
     for (size_t i = 0; i < n; ++i) {                                                               \
-        if (triangulate_one(xyz + 3 * i, error_px ? error_px + i : NULL, tri, METHOD,              \
-                            uv_left + 2 * i, uv_right + 2 * i) != RIGCAL_STATUS_OK)                \
+        if (triangulate_one(xyz + 3 * i, error_px ? error_px + i : NULL, &rc, METHOD,              \
+                            uv_left + 2 * i, uv_right + 2 * i, NULL,                               \
+                            RIGCAL_STATUS_OK) != RIGCAL_STATUS_OK)                                 \
             ++failed;                                                                              \
     }
+
+/* Points per block of the batch's undistortion. */
+#define BATCH_BLOCK 64
+
+/* The batch for a method that needs no undistortion Jacobian, with distortion: a block of
+ * points is undistorted at a time (camera_unproject_many: the bits of one call per point), then
+ * each is triangulated. */
+static size_t batch_undistorted_first(double *xyz, double *error_px, const rig_consts_t *rc,
+                                      rigcal_triangulate_method_t method, const double *uv_left,
+                                      const double *uv_right, size_t n)
+{
+    size_t failed = 0;
+    for (size_t i0 = 0; i0 < n; i0 += BATCH_BLOCK) {
+        const size_t m = n - i0 < BATCH_BLOCK ? n - i0 : BATCH_BLOCK;
+        double xl[2 * BATCH_BLOCK], xr[2 * BATCH_BLOCK];
+        rigcal_status_t sl[BATCH_BLOCK], sr[BATCH_BLOCK];
+        camera_unproject_many(xl, sl, &rc->tri->left, uv_left + 2 * i0, m);
+        camera_unproject_many(xr, sr, &rc->tri->right, uv_right + 2 * i0, m);
+        for (size_t j = 0; j < m; ++j) {
+            const size_t i = i0 + j;
+            const double pre[4] = {xl[2 * j], xl[2 * j + 1], xr[2 * j], xr[2 * j + 1]};
+            const rigcal_status_t st = sl[j] != RIGCAL_STATUS_OK ? sl[j] : sr[j];
+            rigcal_status_t got;
+            if (method == RIGCAL_TRIANGULATE_LINEAR)
+                got = triangulate_one(xyz + 3 * i, error_px ? error_px + i : NULL, rc,
+                                      RIGCAL_TRIANGULATE_LINEAR, uv_left + 2 * i, uv_right + 2 * i,
+                                      pre, st);
+            else
+                got = triangulate_one(xyz + 3 * i, error_px ? error_px + i : NULL, rc,
+                                      RIGCAL_TRIANGULATE_MIDPOINT, uv_left + 2 * i,
+                                      uv_right + 2 * i, pre, st);
+            failed += got != RIGCAL_STATUS_OK;
+        }
+    }
+    return failed;
+}
 
 rigcal_status_t rigcal_triangulate_batch(double *xyz, double *error_px, size_t *n_failed,
                                          const rigcal_triangulator_t *tri,
@@ -541,17 +619,23 @@ rigcal_status_t rigcal_triangulate_batch(double *xyz, double *error_px, size_t *
 {
     if (!tri || !method_is_valid(method) || (n > 0 && (!xyz || !uv_left || !uv_right)))
         return RIGCAL_STATUS_INVAL;
+    rig_consts_t rc;
+    rig_consts_init(&rc, tri);
     size_t failed = 0;
-    switch (method) {
-    case RIGCAL_TRIANGULATE_LINEAR:
-        BATCH_LOOP(RIGCAL_TRIANGULATE_LINEAR)
-        break;
-    case RIGCAL_TRIANGULATE_OPTIMAL:
-        BATCH_LOOP(RIGCAL_TRIANGULATE_OPTIMAL)
-        break;
-    case RIGCAL_TRIANGULATE_MIDPOINT:
-        BATCH_LOOP(RIGCAL_TRIANGULATE_MIDPOINT)
-        break;
+    if (tri->distorted && method != RIGCAL_TRIANGULATE_OPTIMAL) {
+        failed = batch_undistorted_first(xyz, error_px, &rc, method, uv_left, uv_right, n);
+    } else {
+        switch (method) {
+        case RIGCAL_TRIANGULATE_LINEAR:
+            BATCH_LOOP(RIGCAL_TRIANGULATE_LINEAR)
+            break;
+        case RIGCAL_TRIANGULATE_OPTIMAL:
+            BATCH_LOOP(RIGCAL_TRIANGULATE_OPTIMAL)
+            break;
+        case RIGCAL_TRIANGULATE_MIDPOINT:
+            BATCH_LOOP(RIGCAL_TRIANGULATE_MIDPOINT)
+            break;
+        }
     }
     if (n_failed)
         *n_failed = failed;

@@ -14,6 +14,8 @@
 
 #include "rigcal/camera.h"
 
+#include "camera_internal.h"
+
 #ifndef M_PI
 #define M_PI 3.14159265358979323846
 #endif
@@ -1226,6 +1228,59 @@ static void test_camera_undistort_radial_start_matches_newton_from_target(void *
     assert_true(ok > 50000 && refused > 1000);
 }
 
+/* camera_unproject_many gives the bits and statuses of one camera_unproject_checked call per
+ * pixel: radial-only lenses of random strength (its block path, fold-overs included: pixels far
+ * outside the frame), a lens with decentring terms and a rational one (the scalar path), and
+ * counts that are not a multiple of the block. */
+static void test_camera_unproject_many_matches_single(void **state)
+{
+    (void)state;
+    enum { N = 1003 };
+    static double uv[N][2], many[N][2], one[N][2];
+    static rigcal_status_t st_many[N];
+    rng_t rng = {0x3a11u};
+    int block_ok = 0, failed = 0;
+    for (int t = 0; t < 60; ++t) {
+        double dist[8] = {rng_uniform(&rng, -0.6, 0.3), rng_uniform(&rng, -0.2, 0.3), 0, 0,
+                          t % 2 ? rng_uniform(&rng, -0.1, 0.1) : 0};
+        rigcal_model_t model = RIGCAL_MODEL_BROWN5;
+        if (t == 57) {
+            dist[2] = 0.001;
+            dist[3] = -0.0007;
+        } else if (t == 58) {
+            model = RIGCAL_MODEL_RATIONAL8;
+            dist[5] = 0.02;
+        } else if (t == 59) {
+            memset(dist, 0, sizeof dist);
+        }
+        rigcal_camera_t c = make_camera(model, dist);
+        const size_t n = N - (size_t)(t % 8);
+        for (size_t i = 0; i < n; ++i) {
+            uv[i][0] = rng_uniform(&rng, -2 * W, 3 * W);
+            uv[i][1] = rng_uniform(&rng, -2 * H, 3 * H);
+            if (i % 3) { /* mostly in the frame */
+                uv[i][0] = rng_uniform(&rng, 0, W - 1);
+                uv[i][1] = rng_uniform(&rng, 0, H - 1);
+            }
+        }
+        memset(many, 0, sizeof many);
+        camera_unproject_many(&many[0][0], st_many, &c, &uv[0][0], n);
+        for (size_t i = 0; i < n; ++i) {
+            rigcal_status_t st = camera_unproject_checked(one[i], NULL, &c, uv[i]);
+            assert_int_equal(st_many[i], st);
+            assert_int_equal(rigcal_camera_unproject(one[i], NULL, &c, uv[i]), st);
+            if (st != RIGCAL_STATUS_OK) {
+                failed++;
+                continue;
+            }
+            assert_memory_equal(many[i], one[i], sizeof one[i]);
+            block_ok += t < 57;
+        }
+    }
+    print_message("unproject_many: %d radial pixels agree, %d failures agree\n", block_ok, failed);
+    assert_true(block_ok > 30000 && failed > 1000);
+}
+
 #define CASE_TEST(fn, cs)                                                                          \
     {                                                                                              \
 #fn "_" #cs, fn, NULL, NULL, &case_##cs                                                    \
@@ -1252,6 +1307,7 @@ int main(void)
         cmocka_unit_test(test_camera_undistort_never_returns_a_point_past_the_fold),
         cmocka_unit_test(test_camera_undistort_matches_newton_from_target),
         cmocka_unit_test(test_camera_undistort_radial_start_matches_newton_from_target),
+        cmocka_unit_test(test_camera_unproject_many_matches_single),
         cmocka_unit_test(test_camera_rodrigues_jacobian),
         cmocka_unit_test(test_camera_rodrigues_continuous_at_series_switch),
         cmocka_unit_test(test_camera_rvec_round_trip),

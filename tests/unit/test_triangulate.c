@@ -630,8 +630,15 @@ static void test_triangulate_batch_equals_single(void **state)
     (void)state;
     static double ul[BATCH_N][2], ur[BATCH_N][2], xb[BATCH_N][3], eb[BATCH_N], xs[BATCH_N][3],
         es[BATCH_N], xn[BATCH_N][3];
-    for (int distorted = 0; distorted < 2; ++distorted) {
-        rigcal_triangulator_t tri = make_tri(distorted);
+    /* 0: pinhole; 1: lenses with decentring terms; 2: radial-only lenses (the batch undistorts
+     * these by blocks). */
+    for (int distorted = 0; distorted < 3; ++distorted) {
+        rigcal_triangulator_t tri = make_tri(distorted == 1);
+        if (distorted == 2) {
+            rigcal_rig_t rig = make_rig(1);
+            rig.left.dist[2] = rig.left.dist[3] = rig.right.dist[2] = rig.right.dist[3] = 0;
+            assert_int_equal(rigcal_triangulator_init(&tri, &rig), RIGCAL_STATUS_OK);
+        }
         rng_t rng = {0xba7c4u + (uint64_t)distorted};
         for (int i = 0; i < BATCH_N; ++i) {
             double p[3];
