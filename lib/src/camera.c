@@ -168,6 +168,15 @@ typedef struct {
     double slope;   /* d(r radial)/dr: the radial derivative of the distorted radius */
 } distortion_t;
 
+/* The distorted point from the radial factor at (x, y): OpenCV's radial and tangential terms. */
+static inline void distort_apply(double out[2], const double k[NDIST], double x, double y,
+                                 double r2, double radial)
+{
+    double xy = x * y;
+    out[0] = x * radial + 2 * k[P1] * xy + k[P2] * (r2 + 2 * x * x);
+    out[1] = y * radial + k[P1] * (r2 + 2 * y * y) + 2 * k[P2] * xy;
+}
+
 /* OpenCV's distortion (cv::projectPoints; the formulas in camera.h) at (x, y). `d_dist` (may be
  * NULL) receives d(x'',y'')/d(dist[]) as 2x8 row-major, all eight coefficients in OpenCV's order.
  * DEGENERATE where the rational denominator is zero to within its own rounding error. */
@@ -192,8 +201,7 @@ static rigcal_status_t distort_eval(distortion_t *out, double *d_dist, const dou
     }
     double xy = x * y;
 
-    out->xy[0] = x * radial + 2 * k[P1] * xy + k[P2] * (r2 + 2 * x * x);
-    out->xy[1] = y * radial + k[P1] * (r2 + 2 * y * y) + 2 * k[P2] * xy;
+    distort_apply(out->xy, k, x, y, r2, radial);
     /* d r2/dx = 2x, d r2/dy = 2y. */
     out->d_xy[0] = radial + 2 * x * x * dradial + 2 * k[P1] * y + 6 * k[P2] * x;
     /* The two mixed partials coincide: the Jacobian is symmetric. */
@@ -288,8 +296,7 @@ static inline rigcal_status_t distort_newton(distortion_t *out, const double k[N
     double radial = 1 + r2 * (k[K1] + r2 * (k[K2] + r2 * k[K3]));
     double dradial = k[K1] + r2 * (2 * k[K2] + 3 * r2 * k[K3]);
     double xy = x * y;
-    out->xy[0] = x * radial + 2 * k[P1] * xy + k[P2] * (r2 + 2 * x * x);
-    out->xy[1] = y * radial + k[P1] * (r2 + 2 * y * y) + 2 * k[P2] * xy;
+    distort_apply(out->xy, k, x, y, r2, radial);
     out->d_xy[0] = radial + 2 * x * x * dradial + 2 * k[P1] * y + 6 * k[P2] * x;
     out->d_xy[1] = 2 * xy * dradial + 2 * k[P1] * x + 2 * k[P2] * y;
     out->d_xy[2] = out->d_xy[1];
@@ -566,11 +573,21 @@ static rigcal_status_t project_normalised(double uv[2], double d_xy[4], double *
                                           const rigcal_camera_t *c, double x, double y)
 {
     distortion_t d;
-    double d_dist[2 * NDIST];
-    rigcal_status_t st = distort_eval(&d, d_params ? d_dist : NULL, c->dist, x, y);
-    if (st != RIGCAL_STATUS_OK)
-        return st;
-    double xd = d.xy[0], yd = d.xy[1];
+    double d_dist[2 * NDIST], xd, yd;
+    const double *k = c->dist;
+    if (!d_xy && !d_params && k[K4] == 0 && k[K5] == 0 && k[K6] == 0) {
+        /* The point alone, without the rational denominator: distort_eval's values. */
+        double r2 = x * x + y * y, q[2];
+        distort_apply(q, k, x, y, r2, 1 + r2 * (k[K1] + r2 * (k[K2] + r2 * k[K3])));
+        xd = q[0];
+        yd = q[1];
+    } else {
+        rigcal_status_t st = distort_eval(&d, d_params ? d_dist : NULL, k, x, y);
+        if (st != RIGCAL_STATUS_OK)
+            return st;
+        xd = d.xy[0];
+        yd = d.xy[1];
+    }
     double u = c->fx * xd + c->skew * yd + c->cx;
     double v = c->fy * yd + c->cy;
     /* Far off-axis points overflow; they are as unprojectable as points on the camera plane. */
