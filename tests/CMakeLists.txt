@@ -86,6 +86,7 @@ if(RIGCAL_BUILD_APPS)
   target_compile_definitions(test_record PRIVATE RIGCAL_EXE_PREFIX="${rigcal_exe_prefix}")
   add_dependencies(test_record rigcal_cli)
   rigcal_cli_test(cli_triangulate)
+  rigcal_cli_test(cli_real LABELS real) # rigcal stereo on the DICe photos of shared/real
   # rigcal validate's Monte Carlo and the rendered wide-angle set: minutes under a sanitizer.
   set_tests_properties(cli PROPERTIES TIMEOUT 900)
   add_subdirectory(bench)
