@@ -236,6 +236,9 @@ static int run_accuracy(const char *spec, int distorted, int quick)
            by_dist[5][N_METHODS] = {{{0}}};
     size_t n_worse = 0, n_compared = 0, pairs = 0, failures = 0;
     double sum_px[N_METHODS] = {0}, sum_dz = 0;
+    /* Per distance: the detected disparity's error (x, px: the baseline runs along x) and the
+     * linear method's depth error, to compare with the propagation Z^2 / (f B) * disparity. */
+    stat_t disp_err[5] = {{0}}, depth_err[5] = {{0}};
     stat_t centre_err = {0};
     int rc = 0;
     for (int di = 0; di < n_dist; ++di) {
@@ -281,6 +284,8 @@ static int run_accuracy(const char *spec, int distorted, int quick)
                                             pl[il].centre[1] - tl[k].centre[1]));
                 stat_add(&centre_err, hypot(pr[ir].centre[0] - tr[k].centre[0],
                                             pr[ir].centre[1] - tr[k].centre[1]));
+                stat_add(&disp_err[di], (pl[il].centre[0] - tl[k].centre[0]) -
+                                            (pr[ir].centre[0] - tr[k].centre[0]));
                 double e[N_METHODS];
                 int ok = 1;
                 for (int m = 0; m < N_METHODS; ++m) {
@@ -305,6 +310,8 @@ static int run_accuracy(const char *spec, int distorted, int quick)
                     sum_px[m] += e[m];
                     if (m == 1)
                         sum_dz += xyz[2] - truth[2];
+                    if (m == 0)
+                        stat_add(&depth_err[di], xyz[2] - truth[2]);
                 }
                 if (ok) {
                     n_compared++;
@@ -334,7 +341,22 @@ static int run_accuracy(const char *spec, int distorted, int quick)
             printf(" %s %.4f", method_names[m],
                    by_dist[di][m].n ? sqrt(by_dist[di][m].sum2 / (double)by_dist[di][m].n) : NAN);
     }
-    printf("\n  detected centres vs truth: RMS %.4f px, max %.4f px (%zu); optimal's mean depth "
+    /* Depth from disparity d: Z = f B / d, so dZ = Z^2 / (f B) dd. A rotation error dth of the
+     * rig about the vertical shifts every disparity by f dth (dZ = Z^2 dth / B), a baseline
+     * error dB scales depth (dZ = Z dB / B): what a calibrated rig adds, at the issue's
+     * stereo-calibration figures (0.003 deg, 0.01 mm). */
+    const double f = rig.left.fx, b = 120, dth = 0.003 * M_PI / 180, db = 0.01;
+    printf("\n  propagation (true rig): Z   disparity err RMS px   predicted depth RMS mm   "
+           "measured (linear) mm   calibrated-rig depth error at 0.003 deg / 0.01 mm\n");
+    for (int di = 0; di < n_dist; ++di) {
+        const double z = quick ? dists[4 * di] : dists[di];
+        const double dd = disp_err[di].n ? sqrt(disp_err[di].sum2 / (double)disp_err[di].n) : NAN;
+        const double dz = depth_err[di].n ? sqrt(depth_err[di].sum2 / (double)depth_err[di].n)
+                                          : NAN;
+        printf("    %6.0f mm %13.4f %24.4f %22.4f %20.3f mm / %.3f mm\n", z, dd,
+               z * z / (f * b) * dd, dz, z * z * dth / b, z * db / b);
+    }
+    printf("  detected centres vs truth: RMS %.4f px, max %.4f px (%zu); optimal's mean depth "
            "error %+.4f mm (bias)",
            centre_err.n ? sqrt(centre_err.sum2 / (double)centre_err.n) : NAN, centre_err.max,
            centre_err.n, det_err[1].n ? sum_dz / (double)det_err[1].n : NAN);
