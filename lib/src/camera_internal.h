@@ -22,8 +22,9 @@ rigcal_status_t camera_project_checked(double uv[2], double d_point[6], double *
 rigcal_status_t camera_unproject_checked(double normalised[2], double d_uv[4],
                                          const rigcal_camera_t *camera, const double uv[2]);
 
-/* camera_unproject_checked for `n` finite pixels (uv, xy: n x 2; status: n), without
- * derivatives: the same results bit for bit, several pixels at a time for radial-only lenses. */
+/* camera_unproject_checked for `n` pixels (uv, xy: n x 2; status: n), without derivatives: the
+ * same results and statuses bit for bit (a non-finite pixel gets what that call gives it, not
+ * INVAL), several pixels at a time for radial-only lenses. */
 void camera_unproject_many(double *xy, rigcal_status_t *status, const rigcal_camera_t *camera,
                            const double *uv, size_t n);
 
