@@ -224,15 +224,20 @@ static rigcal_status_t solve_linear(double xyz[3], const rig_consts_t *rc, const
         return RIGCAL_STATUS_DEGENERATE; /* A of rank 2 or less: no unique solution */
     /* The vectors are scaled to a largest component of 1 (one division, no square root); the
      * direction, all that is sought, is the same. */
-    double v[4] = {cm[best], cm[4 + best], cm[8 + best], cm[12 + best]};
-    double inv = 1 / max_abs4(v);
+    /* The first step multiplies the column as it is, so that its scaling is not on the way to
+     * the step, when C C^T times it (about |C|^3) can neither overflow nor underflow. */
+    const int raw_start = best_n2 > 1e-200 && best_n2 < 1e200;
+    const double v0[4] = {cm[best], cm[4 + best], cm[8 + best], cm[12 + best]};
+    double v[4];
+    double inv = 1 / max_abs4(v0);
     for (int i = 0; i < 4; ++i)
-        v[i] *= inv;
+        v[i] = v0[i] * inv;
     double last_change = 1;
     for (int step = 0; step < DLT_MAX_STEPS; ++step) {
+        const double *s = step == 0 && raw_start ? v0 : v;
         double w[4], u[4];
         for (int j = 0; j < 4; ++j)
-            w[j] = cm[j] * v[0] + cm[4 + j] * v[1] + cm[8 + j] * v[2] + cm[12 + j] * v[3];
+            w[j] = cm[j] * s[0] + cm[4 + j] * s[1] + cm[8 + j] * s[2] + cm[12 + j] * s[3];
         for (int i = 0; i < 4; ++i)
             u[i] = cm[4 * i] * w[0] + cm[4 * i + 1] * w[1] + cm[4 * i + 2] * w[2] +
                    cm[4 * i + 3] * w[3];
