@@ -26,6 +26,7 @@
 static const char help[] =
     "usage: rigcal stereo --target SPEC [OPTIONS] -o RIG.yaml LEFT_DIR RIGHT_DIR\n"
     "       rigcal stereo --target SPEC [OPTIONS] -o RIG.yaml RECORDING_DIR\n"
+    "       rigcal stereo --target SPEC [OPTIONS] --suffixes L,R -o RIG.yaml DIR\n"
     "\n"
     "Calibrates a stereo rig from simultaneous pairs of photos of a planar circle target:\n"
     "detects the circles in both images of every pair, calibrates each camera, estimates the\n"
@@ -39,6 +40,9 @@ static const char help[] =
     "                       name: the i-th left image with the i-th right one\n"
     "  RECORDING_DIR        a recording: frames.csv (camera,sequence,timestamp_ns,file;\n"
     "                       camera 0 left, 1 right) and its frames\n"
+    "  --suffixes L,R       one folder holding both cameras' images: NAME<L>.EXT is the left\n"
+    "                       image of a pair, NAME<R>.EXT the right (e.g. --suffixes _0,_1 for\n"
+    "                       DICe's CalB-0001_0.jpeg / CalB-0001_1.jpeg); other files are ignored\n"
     "  --pair-by sequence|timestamp\n"
     "                       recordings: pair equal sequence numbers (default), or timestamps\n"
     "                       within --tolerance-ms (default 1)\n"
@@ -94,6 +98,7 @@ enum {
     OPT_MIN_BASELINE,
     OPT_ROUNDS,
     OPT_ALLOW_SWAPPED,
+    OPT_SUFFIXES,
 };
 
 static const struct option longopts[] = {
@@ -111,6 +116,7 @@ static const struct option longopts[] = {
     {"min-baseline", required_argument, NULL, OPT_MIN_BASELINE},
     {"rounds", required_argument, NULL, OPT_ROUNDS},
     {"allow-swapped", no_argument, NULL, OPT_ALLOW_SWAPPED},
+    {"suffixes", required_argument, NULL, OPT_SUFFIXES},
     {"output", required_argument, NULL, 'o'},
     {"verbose", no_argument, NULL, 'v'},
     {"help", no_argument, NULL, 'h'},
@@ -262,6 +268,63 @@ static int pairs_from_folders(pairs_in_t *ps, const char *left_dir, const char *
     }
     free_names(names[0], n[0]);
     free_names(names[1], n[1]);
+    return rc;
+}
+
+/* Whether `name` is STEM `suffix` .EXT; `*stem_len` receives STEM's length. */
+static int has_suffix(size_t *stem_len, const char *name, const char *suffix)
+{
+    const char *dot = strrchr(name, '.');
+    size_t n = (size_t)(dot - name), k = strlen(suffix);
+    if (n < k || strncmp(name + n - k, suffix, k) != 0)
+        return 0;
+    *stem_len = n - k;
+    return 1;
+}
+
+/* One folder of both cameras' images, NAME<left>.EXT paired with NAME<right>.EXT. */
+static int pairs_from_suffixes(pairs_in_t *ps, const char *dir, char suffix[2][64])
+{
+    char **names = NULL;
+    size_t n = 0, lefts = 0, rights = 0;
+    int rc = list_images(&names, &n, dir);
+    for (size_t i = 0; rc == 0 && i < n; i++) {
+        size_t stem = 0;
+        if (has_suffix(&stem, names[i], suffix[1]))
+            rights++;
+        if (!has_suffix(&stem, names[i], suffix[0]))
+            continue;
+        lefts++;
+        const char *ext = strrchr(names[i], '.');
+        size_t len = stem + strlen(suffix[1]) + strlen(ext) + 1;
+        char *partner = malloc(len);
+        if (!partner) {
+            rc = cli_error(CLI_EXIT_FAILURE, CMD, "out of memory");
+            break;
+        }
+        snprintf(partner, len, "%.*s%s%s", (int)stem, names[i], suffix[1], ext);
+        if (!bsearch(&partner, names, n, sizeof *names, compare_names)) {
+            rc = cli_error(CLI_EXIT_INPUT, CMD, "%s/%s has no right image %s in the folder", dir,
+                           names[i], partner);
+        } else {
+            char *l = join_path(dir, names[i]), *r = join_path(dir, partner);
+            char label[48];
+            snprintf(label, sizeof label, "pair %zu", ps->n);
+            if (!l || !r || pairs_add(ps, l, r, label))
+                rc = cli_error(CLI_EXIT_FAILURE, CMD, "out of memory");
+            free(l);
+            free(r);
+        }
+        free(partner);
+    }
+    if (rc == 0 && lefts == 0)
+        rc = cli_error(CLI_EXIT_INPUT, CMD, "%s: no image named NAME%s.EXT", dir, suffix[0]);
+    else if (rc == 0 && rights != lefts)
+        rc = cli_error(CLI_EXIT_INPUT, CMD,
+                       "%s: %zu images end in %s but %zu in %s: every right image needs its left "
+                       "one",
+                       dir, lefts, suffix[0], rights, suffix[1]);
+    free_names(names, n);
     return rc;
 }
 
@@ -638,6 +701,7 @@ static int run(int argc, char **argv)
     int min_points = 0, rounds = 1, verbose = 0, by_timestamp = 0, allow_swapped = 0;
     int fix_intrinsics = 0;
     double tolerance_ms = 1;
+    char suffix[2][64] = {"", ""}; /* --suffixes */
     uint32_t fix = 0, free_mask = 0;
     rigcal_stereo_params_t prm;
     rigcal_stereo_params_init(&prm);
@@ -715,6 +779,20 @@ static int run(int argc, char **argv)
         case OPT_ALLOW_SWAPPED:
             allow_swapped = 1;
             break;
+        case OPT_SUFFIXES: {
+            const char *comma = strchr(optarg, ',');
+            size_t nl = comma ? (size_t)(comma - optarg) : 0, nr = comma ? strlen(comma + 1) : 0;
+            if (!comma || nl == 0 || nr == 0 || nl >= sizeof suffix[0] ||
+                nr >= sizeof suffix[1] || strchr(comma + 1, ',') ||
+                (nl == nr && !strncmp(optarg, comma + 1, nl)))
+                return cli_error(CLI_EXIT_USAGE, CMD,
+                                 "--suffixes: '%s' is not LEFT,RIGHT (two different non-empty "
+                                 "suffixes, e.g. _0,_1)",
+                                 optarg);
+            snprintf(suffix[0], sizeof suffix[0], "%.*s", (int)nl, optarg);
+            snprintf(suffix[1], sizeof suffix[1], "%s", comma + 1);
+            break;
+        }
         default:
             return CLI_EXIT_USAGE;
         }
@@ -726,6 +804,8 @@ static int run(int argc, char **argv)
     if (!output)
         return cli_error(CLI_EXIT_USAGE, CMD, "-o RIG.yaml is required");
     const int n_args = argc - optind;
+    if (suffix[0][0] && n_args != 1)
+        return cli_error(CLI_EXIT_USAGE, CMD, "--suffixes takes one folder, not %d", n_args);
     if (n_args < 1 || n_args > 2)
         return cli_error(CLI_EXIT_USAGE, CMD,
                          "give LEFT_DIR RIGHT_DIR or one RECORDING_DIR (see 'rigcal %s --help')",
@@ -764,7 +844,9 @@ static int run(int argc, char **argv)
     rigcal_detector_t *det = NULL;
     fit_t fit = {0};
     const char *source = argv[optind];
-    if (n_args == 2)
+    if (suffix[0][0])
+        rc = pairs_from_suffixes(&ps, argv[optind], suffix);
+    else if (n_args == 2)
         rc = pairs_from_folders(&ps, argv[optind], argv[optind + 1]);
     else
         rc = pairs_from_recording(&ps, argv[optind], by_timestamp,

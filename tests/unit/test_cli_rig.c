@@ -311,6 +311,35 @@ static void test_cli_rig_stereo_calibrates_rendered_rig(void **state)
     assert_true(info.epipolar_rms_px < 0.2 && rig.rms_px < 0.2);
     assert_non_null(strstr(info.source, "rigcal stereo"));
 
+    /* The same pairs in one folder, told apart by --suffixes: the same rig. */
+    char one[128], src[256], dst[256];
+    snprintf(one, sizeof one, "%s/one", tmpdir);
+    assert_int_equal(mkdir(one, 0700), 0);
+    for (int i = 0; i < N_VIEWS; i++)
+        for (int side = 0; side < 2; side++) {
+            snprintf(src, sizeof src, "%s/%s/v%d.png", dir, side ? "right" : "left", i);
+            snprintf(dst, sizeof dst, "%s/v%d_%s.png", one, i, side ? "R" : "L");
+            assert_int_equal(symlink(src, dst), 0);
+        }
+    snprintf(args, sizeof args, "stereo --target " TARGET " --suffixes _L,_R -o %s/one.yaml %s",
+             tmpdir, one);
+    run(&r, args);
+    if (r.status != 0)
+        fail_msg("--suffixes: exit %d:\n%s\n%s", r.status, r.out, r.err);
+    rigcal_rig_t rig_one;
+    snprintf(dst, sizeof dst, "%s/one.yaml", tmpdir);
+    assert_int_equal(rigcal_rig_load(&rig_one, &info, &err, dst), RIGCAL_STATUS_OK);
+    assert_int_equal(info.n_pairs, N_VIEWS);
+    for (int k = 0; k < 6; k++)
+        assert_true(fabs(rig_one.rt_right_left[k] - rt[k]) < 1e-6 * (k < 3 ? 1 : 60));
+    /* A left image without its right one. */
+    assert_int_equal(remove(dst), 0);
+    snprintf(dst, sizeof dst, "%s/v1_R.png", one);
+    assert_int_equal(remove(dst), 0);
+    run(&r, args);
+    assert_int_equal(r.status, 3);
+    assert_non_null(strstr(r.err, "v1_L.png has no right image v1_R.png"));
+
     /* The same views as a recording (PGM frames, frames.csv), paired by sequence. */
     char rec[128];
     snprintf(rec, sizeof rec, "%s/rec", tmpdir);
@@ -430,6 +459,18 @@ static void test_cli_rig_stereo_bad_input_keeps_good_rig(void **state)
     assert_int_equal(r.status, 2);
     run(&r, "stereo --target " TARGET " --fix-intrinsics -o x.yaml a b");
     assert_int_equal(r.status, 2);
+    static const char *const bad_suffixes[][2] = {
+        {"_0 -o x.yaml a", "is not LEFT,RIGHT"},
+        {"_0,_0 -o x.yaml a", "is not LEFT,RIGHT"},
+        {"_0,_1 -o x.yaml a b", "--suffixes takes one folder"},
+    };
+    for (size_t i = 0; i < sizeof bad_suffixes / sizeof bad_suffixes[0]; i++) {
+        char cmd[256];
+        snprintf(cmd, sizeof cmd, "stereo --target " TARGET " --suffixes %s", bad_suffixes[i][0]);
+        run(&r, cmd);
+        assert_int_equal(r.status, 2);
+        assert_non_null(strstr(r.err, bad_suffixes[i][1]));
+    }
 }
 
 int main(void)
