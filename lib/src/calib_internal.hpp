@@ -97,8 +97,12 @@ bool add_free(rigcal_camera_t &out, const rigcal_camera_t &cam, const Problem &p
 double outlier_threshold(std::vector<double> norms, double sigmas, double min_px);
 
 // Robust loss rho(r^2) (so that rho = r^2 for the squared loss) and its IRLS weight rho'(r^2).
+// The influence function of a 2-D residual r is psi(r) = rho'(r^2) r (the gradient of rho / 2).
 double loss_rho(const Problem &p, double r2);
 double loss_weight(const Problem &p, double r2);
+// The trace of psi's 2 x 2 derivative d psi / d r at |r|^2 = r2: 2 inside the Huber's quadratic
+// zone, c / |r| beyond it (psi there is c r / |r|: no radial derivative), 2 w^2 for Cauchy.
+double loss_dpsi_trace(const Problem &p, double r2);
 
 struct LmReport {
     int iterations = 0;
@@ -123,6 +127,9 @@ struct Normal {
     std::vector<Vec6> gp;
     double cost = 0; // robust cost sum rho
     double ssr = 0;  // plain sum of squared residuals
+    // For Huber's covariance: sum |psi(r)|^2, and of t and t^2 with t = tr(d psi / d r) / 2,
+    // each residual's mean psi' per coordinate.
+    double psi2 = 0, dpsi = 0, dpsi2 = 0;
     size_t n_points = 0;
     void reset(Eigen::Index core, size_t blocks);
 };
@@ -150,9 +157,14 @@ void accumulate(Normal &ne, size_t block, const JC &jc, const JB &jb, const Eige
                 const Problem &loss, bool robust)
 {
     const double r2 = r.squaredNorm();
-    const double wgt = robust ? loss_weight(loss, r2) : 1.0;
+    const double lw = loss_weight(loss, r2);
+    const double wgt = robust ? lw : 1.0;
     ne.cost += robust ? loss_rho(loss, r2) : r2;
     ne.ssr += r2;
+    ne.psi2 += lw * lw * r2;
+    const double t = 0.5 * loss_dpsi_trace(loss, r2);
+    ne.dpsi += t;
+    ne.dpsi2 += t * t;
     ne.n_points++;
     ne.u.noalias() += wgt * jc.transpose() * jc;
     ne.w[block].noalias() += wgt * jc.transpose() * jb;
@@ -169,14 +181,24 @@ rigcal_status_t lm_blocks(BlockProblem &bp, LmReport &report, int max_iterations
 struct BlockCovariance {
     Eigen::MatrixXd core;        // core x core
     std::vector<Mat6> block;     // per block
-    double sigma2 = 0;           // residual variance per coordinate
+    double sigma2 = 0;           // effective residual variance per coordinate (see below)
     int undetermined_core = -1;  // core index the data cannot determine
     int undetermined_block = -1; // block the data cannot determine
 };
 
-// sigma^2 (J^T J)^-1 from plain normal equations `ne` (built with robust = false), sigma^2 =
-// ssr / dof; the core block is the inverse of the Schur complement. DEGENERATE (an undetermined
-// index set) when a Jacobi-scaled block has a relative eigenvalue below 1e-12, or dof <= 0.
+// The M-estimator's residual variance factor in Huber's covariance (Huber, "Robust
+// Statistics", 1981, sec. 7.6, eq. 6.5 with the bias correction K of eq. 6.6), over the
+// n = 2 n_points residual coordinates of `ne` with p = n - dof parameters:
+//   s^2 = K^2 [sum psi^2 / (n - p)] / [sum psi' / n]^2,  K = 1 + (p / n) var(psi') / mean(psi')^2,
+// so that Cov = s^2 (J^T J)^-1. For the squared loss (and for Huber when no residual leaves
+// its quadratic zone) psi' = 1, K = 1 and s^2 = ssr / dof, the least-squares estimate.
+// 0 when dof <= 0 or no residual has a positive psi'.
+double huber_sigma2(const Normal &ne, double dof);
+
+// s^2 (J^T J)^-1 from plain normal equations `ne` (built with robust = false), s^2 =
+// huber_sigma2(ne, dof); the core block is the inverse of the Schur complement. DEGENERATE (an
+// undetermined index set) when a Jacobi-scaled block has a relative eigenvalue below 1e-12, or
+// dof <= 0.
 rigcal_status_t block_covariance(BlockCovariance &c, const Normal &ne, double dof);
 
 // Levenberg-Marquardt (Marquardt's diagonal damping) over the free intrinsics and every pose,
@@ -194,14 +216,15 @@ rigcal_status_t nlopt_local_solve(State &s, LmReport &report, const Problem &p, 
 struct Covariance {
     Eigen::MatrixXd intrinsics; // free x free
     std::vector<Eigen::Matrix<double, 6, 6>> pose;
-    double sigma2 = 0;          // residual variance per coordinate, px^2
+    double sigma2 = 0;          // effective residual variance per coordinate, px^2
     int undetermined = -1;      // intrinsic index the data cannot determine
     int undetermined_view = -1; // view whose pose it cannot determine
 };
 
-// Covariance at the solution: sigma^2 (J^T J)^-1 with the squared loss over the active points,
-// the intrinsic block from the inverse of the Schur complement. DEGENERATE (undetermined set)
-// when a Jacobi-scaled block has a relative eigenvalue below 1e-12, or too few residuals.
+// Covariance at the solution: s^2 (J^T J)^-1 over the active points with Huber's s^2 for the
+// robust loss (huber_sigma2), the intrinsic block from the inverse of the Schur complement.
+// DEGENERATE (undetermined set) when a Jacobi-scaled block has a relative eigenvalue below
+// 1e-12, or too few residuals.
 rigcal_status_t covariance(Covariance &c, const State &s, const Problem &p);
 
 // ---- The global stage ------------------------------------------------------------------------

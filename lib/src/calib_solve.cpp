@@ -200,6 +200,25 @@ double loss_weight(const Problem &p, double r2)
     }
 }
 
+double loss_dpsi_trace(const Problem &p, double r2)
+{
+    double c = p.loss_scale;
+    switch (p.loss) {
+    case RIGCAL_CALIB_LOSS_HUBER: {
+        double r = std::sqrt(r2);
+        return r <= c ? 2.0 : c / r;
+    }
+    case RIGCAL_CALIB_LOSS_CAUCHY: {
+        // psi = w r, w = 1 / (1 + r^2/c^2): d psi / d r = w I - 2 w^2 r r^T / c^2, whose trace
+        // 2 w - 2 w^2 r^2 / c^2 is 2 w^2 (as w r^2 / c^2 = 1 - w).
+        double w = 1.0 / (1.0 + r2 / (c * c));
+        return 2 * w * w;
+    }
+    default:
+        return 2.0;
+    }
+}
+
 void Normal::reset(Eigen::Index core, size_t blocks)
 {
     u.setZero(core, core);
@@ -207,7 +226,7 @@ void Normal::reset(Eigen::Index core, size_t blocks)
     w.assign(blocks, MatX6::Zero(core, 6));
     v.assign(blocks, Mat6::Zero());
     gp.assign(blocks, Vec6::Zero());
-    cost = ssr = 0;
+    cost = ssr = psi2 = dpsi = dpsi2 = 0;
     n_points = 0;
 }
 
@@ -430,6 +449,21 @@ template <typename M> double relative_eigen(const M &a, int &worst)
 
 } // namespace
 
+double huber_sigma2(const Normal &ne, double dof)
+{
+    // Per point, both coordinates share t = tr(d psi / d r) / 2: mean and variance of psi' over
+    // the n coordinates are those over the points.
+    const double n = 2.0 * (double)ne.n_points;
+    if (!(dof > 0) || ne.n_points == 0)
+        return 0;
+    const double mean = ne.dpsi / (double)ne.n_points;
+    if (!(mean > 0))
+        return 0;
+    const double var = std::fmax(ne.dpsi2 / (double)ne.n_points - mean * mean, 0.0);
+    const double k = 1 + (n - dof) / n * var / (mean * mean);
+    return k * k * (ne.psi2 / dof) / (mean * mean);
+}
+
 rigcal_status_t block_covariance(BlockCovariance &c, const Normal &ne, double dof)
 {
     const Eigen::Index m = ne.u.rows();
@@ -437,7 +471,7 @@ rigcal_status_t block_covariance(BlockCovariance &c, const Normal &ne, double do
     c.undetermined_core = c.undetermined_block = -1;
     if (!(dof > 0))
         return RIGCAL_STATUS_DEGENERATE;
-    c.sigma2 = ne.ssr / dof;
+    c.sigma2 = huber_sigma2(ne, dof);
     const double tol = 1e-12;
     std::vector<Mat6> vinv(nb);
     Eigen::MatrixXd sch = ne.u;

@@ -141,7 +141,11 @@ typedef struct {
     double sigma[RIGCAL_CAMERA_MAX_PARAMS]; /* 1-sigma per intrinsic (camera.h order); 0 for a
                                                fixed parameter, NaN beyond the model's count */
     double rms_px;                          /* RMS reprojection error over all inliers, px */
-    double residual_sigma_px;               /* residual standard deviation the sigmas assume */
+    double residual_sigma_px;               /* effective residual standard deviation the
+                                               sigmas assume, px: Huber's (1981, sec. 7.6)
+                                               sqrt(K^2 mean psi^2 / mean psi'^2) with the
+                                               robust loss, the dof-corrected RMS per
+                                               coordinate for the squared loss */
     size_t n_views, n_points;               /* as given */
     size_t n_outliers;                      /* total flagged (may exceed the report capacity) */
     int32_t undetermined_param;             /* DEGENERATE: the intrinsic the data cannot
@@ -161,7 +165,8 @@ typedef struct {
  * Stages: per-view homography (rigcal_calib_homography), Zhang's seed (>= 3 views), the NLopt
  * global stage over focal lengths, principal point and k1 with every view's pose in closed form,
  * then Levenberg-Marquardt over all free parameters and poses with the robust loss, outlier
- * rejection, and the covariance (J^T J at the solution times the residual variance).
+ * rejection, and the covariance (J^T J at the solution times the effective residual variance
+ * of the M-estimator, so the sigmas stay right where residuals reach the robust loss's tails).
  * Returns OK; INVAL (bad arguments, NaN detections, views of different sizes, an initial camera
  * that does not match, fixed focal lengths without `initial`); DEGENERATE (too few views or
  * points for the free parameters, collinear points in a view, all views parallel so the focal
