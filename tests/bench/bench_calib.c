@@ -235,9 +235,10 @@ static double bench_converge(int n, int budget)
     return default_rate;
 }
 
-/* Monte Carlo: the spread of every parameter over `trials` noise draws against the mean
- * covariance prediction. Returns the worst |spread / predicted - 1|. */
-static double bench_monte_carlo(int trials, double sigma)
+/* Monte Carlo: the spread of every parameter over `trials` noise draws (Gaussian, or uniform on
+ * +-sigma sqrt 3 with `uniform`) against the mean covariance prediction. Returns the worst
+ * |spread / predicted - 1|. */
+static double bench_monte_carlo(int trials, double sigma, int uniform)
 {
     synth_problem_t *p = calloc(1, sizeof *p);
     synth_rng_t rng = {555};
@@ -249,7 +250,11 @@ static double bench_monte_carlo(int trials, double sigma)
     double sum[13] = {0}, sum2[13] = {0}, sig[13] = {0};
     int used = 0;
     for (int t = 0; t < trials; t++) {
-        synth_project(p, &rng, sigma);
+        synth_project(p, &rng, uniform ? 0 : sigma);
+        for (size_t v = 0; uniform && v < p->n_views; v++)
+            for (size_t i = 0; i < p->views[v].n_points; i++)
+                for (int c = 0; c < 2; c++)
+                    p->points[v][i].uv[c] += synth_uniform(&rng, -sqrt(3.0), sqrt(3.0)) * sigma;
         rigcal_calib_result_t r;
         if (rigcal_calibrate(&r, NULL, NULL, 0, NULL, &prm, p->views, p->n_views) !=
             RIGCAL_STATUS_OK)
@@ -265,9 +270,12 @@ static double bench_monte_carlo(int trials, double sigma)
         used++;
     }
     double worst = 0;
-    printf("  %d trials, sigma %.1f px (Huber loss, scale %.1f px), 15 views, brown5:\n  %-5s %12s "
-           "%12s %8s\n",
-           used, sigma, prm.loss_scale_px, "param", "spread", "predicted", "ratio");
+    /* The sample standard deviation of n Gaussian draws has a relative standard error of about
+     * 1 / sqrt(2 (n - 1)): the ratio's own uncertainty. */
+    printf("  %d trials, %s sigma %.1f px (Huber loss, scale %.1f px), 15 views, brown5; ratio "
+           "+-%.3f (1 s.e.):\n  %-5s %12s %12s %8s\n",
+           used, uniform ? "uniform" : "gaussian", sigma, prm.loss_scale_px,
+           used > 1 ? 1 / sqrt(2.0 * (used - 1)) : NAN, "param", "spread", "predicted", "ratio");
     for (int i = 0; i < 10; i++) {
         if (prm.fixed & (1u << i))
             continue;
@@ -282,9 +290,10 @@ static double bench_monte_carlo(int trials, double sigma)
 
 int main(int argc, char **argv)
 {
-    /* --mc TRIALS SIGMA: only the Monte Carlo table. */
+    /* --mc TRIALS SIGMA [uniform]: only the Monte Carlo table. */
     if (argc > 3 && !strcmp(argv[1], "--mc"))
-        return bench_monte_carlo(atoi(argv[2]), atof(argv[3])) > 0.2;
+        return bench_monte_carlo(atoi(argv[2]), atof(argv[3]),
+                                 argc > 4 && !strcmp(argv[4], "uniform")) > 0.2;
     /* --converge N [BUDGET]: only the convergence table. */
     if (argc > 2 && !strcmp(argv[1], "--converge"))
         return bench_converge(atoi(argv[2]), argc > 3 ? atoi(argv[3]) : 0) < 0.99;
@@ -305,11 +314,12 @@ int main(int argc, char **argv)
         bench_converge(n_conv, 50);
     }
     printf("Monte Carlo spread against the covariance (figure: within 20 %%):\n");
-    static const double sigmas[] = {0.2, 1.0, 2.0};
-    for (int i = 0; i < (quick ? 1 : 3); i++) {
-        double worst = bench_monte_carlo(trials, sigmas[i]);
-        printf("  worst |spread/predicted - 1| = %.3f\n", worst);
-    }
+    static const double sigmas[] = {0.2, 0.1, 0.5, 1.0, 2.0};
+    for (int uniform = 0; uniform < 2; uniform++)
+        for (int i = 0; i < (quick ? 1 : 5); i++) {
+            double worst = bench_monte_carlo(trials, sigmas[i], uniform);
+            printf("  worst |spread/predicted - 1| = %.3f\n", worst);
+        }
     /* The smoke run fails on a broken pipeline, not on figures a loaded machine cannot meet. */
     return bad || rate < 0.9 ? 1 : 0;
 }
