@@ -385,6 +385,31 @@ rigcal_status_t calibrate(rigcal_calib_result_t *res, rigcal_calib_view_result_t
                         cov.undetermined_view);
         return fail(res, log, cst, "too few residuals for the unknowns");
     }
+    // Nearly parallel views leave the focal length to the lens distortion alone: a pinhole camera
+    // (distortion zero, the same poses and residual sigma) would not determine it. That is no
+    // measurement of the focal length but an artefact of the distortion model (Sturm & Maybank
+    // 1999: parallel planes are Zhang's degenerate configuration), so it is reported.
+    const bool dist_free = std::any_of(free.begin(), free.end(), [](int k) { return k > 4; });
+    if (focal_free && dist_free) {
+        Problem pin = prob;
+        pin.free.clear();
+        for (int k : free)
+            if (k < 5)
+                pin.free.push_back(k);
+        State sp = s;
+        std::fill(sp.cam.dist, sp.cam.dist + 8, 0.0);
+        Covariance cp;
+        rigcal_status_t pst = covariance(cp, sp, pin, cov.sigma2);
+        double sf = pst == RIGCAL_STATUS_OK ? std::sqrt(cp.intrinsics(0, 0)) : INFINITY;
+        if (!(sf <= 0.1 * s.cam.fx)) {
+            res->undetermined_param = pin.free[0];
+            return fail(res, log, RIGCAL_STATUS_DEGENERATE,
+                        "the views are (nearly) parallel: the focal length is unobservable from "
+                        "their perspective (sigma %.3g px for a pinhole camera) and cannot be "
+                        "determined; tilt the target or fix the focal length",
+                        sf);
+        }
+    }
     double sigma[RIGCAL_CAMERA_MAX_PARAMS];
     for (int k = 0; k < RIGCAL_CAMERA_MAX_PARAMS; k++)
         sigma[k] = k < np ? 0.0 : NAN;

@@ -464,14 +464,14 @@ double huber_sigma2(const Normal &ne, double dof)
     return k * k * (ne.psi2 / dof) / (mean * mean);
 }
 
-rigcal_status_t block_covariance(BlockCovariance &c, const Normal &ne, double dof)
+rigcal_status_t block_covariance(BlockCovariance &c, const Normal &ne, double dof, double sigma2)
 {
     const Eigen::Index m = ne.u.rows();
     const size_t nb = ne.v.size();
     c.undetermined_core = c.undetermined_block = -1;
     if (!(dof > 0))
         return RIGCAL_STATUS_DEGENERATE;
-    c.sigma2 = huber_sigma2(ne, dof);
+    c.sigma2 = sigma2 >= 0 ? sigma2 : huber_sigma2(ne, dof);
     const double tol = 1e-12;
     std::vector<Mat6> vinv(nb);
     Eigen::MatrixXd sch = ne.u;
@@ -511,7 +511,7 @@ rigcal_status_t block_covariance(BlockCovariance &c, const Normal &ne, double do
     return RIGCAL_STATUS_OK;
 }
 
-rigcal_status_t covariance(Covariance &c, const State &s, const Problem &p)
+rigcal_status_t covariance(Covariance &c, const State &s, const Problem &p, double sigma2)
 {
     Normal ne;
     c.undetermined = c.undetermined_view = -1;
@@ -519,7 +519,7 @@ rigcal_status_t covariance(Covariance &c, const State &s, const Problem &p)
         return RIGCAL_STATUS_DEGENERATE;
     const double dof = 2.0 * (double)ne.n_points - (double)p.free.size() - 6.0 * (double)p.n_views;
     BlockCovariance bc;
-    rigcal_status_t st = block_covariance(bc, ne, dof);
+    rigcal_status_t st = block_covariance(bc, ne, dof, sigma2);
     c.sigma2 = bc.sigma2;
     c.undetermined_view = bc.undetermined_block;
     if (bc.undetermined_core >= 0)
