@@ -406,6 +406,57 @@ static void test_calib_wrong_identification_flagged(void **state)
     free(p);
 }
 
+/* The sigmas under heavy noise: uniform noise of sigma 2 px against the Huber loss of scale
+ * 1 px, where most residuals sit in the loss's linear zone and the M-estimator is less
+ * efficient than least squares (asymptotically its sigmas are 1.37 times the least-squares
+ * ones here). The spread over 200 noise draws of every free intrinsic must agree with the mean
+ * reported sigma within 20 % (issue 4's figure; the spread of 200 draws is itself known to about
+ * 5 %). The least-squares covariance scaled by ssr / dof was 21-33 % low on such data. */
+static void test_calib_covariance_huber_heavy_noise(void **state)
+{
+    (void)state;
+    synth_problem_t *p = calloc(1, sizeof *p);
+    synth_rng_t rng = {606};
+    synth_camera_brown5(&p->camera);
+    synth_target_grid(p);
+    synth_random_views(p, &rng, 15, 0.2, 1.2);
+    rigcal_calib_params_t prm;
+    params_for(&prm, RIGCAL_MODEL_BROWN5);
+    assert_true(prm.loss == RIGCAL_CALIB_LOSS_HUBER && prm.loss_scale_px == 1.0);
+    enum { TRIALS = 200 };
+    double sum[13] = {0}, sum2[13] = {0}, sig[13] = {0};
+    for (int t = 0; t < TRIALS; t++) {
+        synth_project(p, &rng, 0);
+        for (size_t v = 0; v < p->n_views; v++)
+            for (size_t i = 0; i < p->views[v].n_points; i++)
+                for (int k = 0; k < 2; k++)
+                    p->points[v][i].uv[k] += 2.0 * synth_uniform(&rng, -sqrt(3.0), sqrt(3.0));
+        rigcal_calib_result_t r;
+        rigcal_status_t st = rigcal_calibrate(&r, NULL, NULL, 0, NULL, &prm, p->views, p->n_views);
+        if (st != RIGCAL_STATUS_OK)
+            fail_msg("trial %d: %s: %s", t, rigcal_status_name(st), r.message);
+        double v[13];
+        size_t n;
+        rigcal_camera_get_params(v, 13, &n, &r.camera);
+        for (size_t k = 0; k < n; k++) {
+            sum[k] += v[k];
+            sum2[k] += v[k] * v[k];
+            sig[k] += r.sigma[k];
+        }
+    }
+    for (int k = 0; k < 10; k++) {
+        if (prm.fixed & (1u << k))
+            continue;
+        const double m = sum[k] / TRIALS;
+        const double sd = sqrt(fmax(0, sum2[k] / TRIALS - m * m) * TRIALS / (TRIALS - 1));
+        const double ratio = sd / (sig[k] / TRIALS);
+        if (!(fabs(ratio - 1) < 0.2))
+            fail_msg("%s: spread %.4g, mean sigma %.4g, ratio %.3f", rigcal_calib_param_name(k),
+                     sd, sig[k] / TRIALS, ratio);
+    }
+    free(p);
+}
+
 /* ---- bad input ------------------------------------------------------------------------------ */
 
 static void test_calib_bad_input(void **state)
@@ -463,6 +514,94 @@ static void test_calib_bad_input(void **state)
     free(p);
 }
 
+/* Too few points for the model: the rational model's 12 free intrinsics and 6 views of 4
+ * points (48 residuals for 48 unknowns), though the view count would do. */
+static void test_calib_too_few_points_for_model(void **state)
+{
+    (void)state;
+    synth_problem_t *p = calloc(1, sizeof *p);
+    synth_rng_t rng = {12};
+    synth_camera_rational8(&p->camera);
+    synth_target_grid(p);
+    synth_random_views(p, &rng, 6, 0.3, 1.0);
+    synth_project(p, &rng, 0.1);
+    for (size_t v = 0; v < p->n_views; v++)
+        p->views[v].n_points = 4;
+    rigcal_calib_params_t prm;
+    params_for(&prm, RIGCAL_MODEL_RATIONAL8);
+    rigcal_calib_result_t r;
+    assert_int_equal(rigcal_calibrate(&r, NULL, NULL, 0, NULL, &prm, p->views, p->n_views),
+                     RIGCAL_STATUS_DEGENERATE);
+    assert_non_null(strstr(r.message, "too few points"));
+    assert_true(r.camera.fx == 0);
+    free(p);
+}
+
+/* All views parallel, with noise on the detections: the vanishing lines then differ a little,
+ * yet the focal length stays unobservable and must be reported, never fitted. */
+static void test_calib_parallel_noisy_views_focal_reported(void **state)
+{
+    (void)state;
+    synth_problem_t *p = calloc(1, sizeof *p);
+    synth_rng_t rng = {17};
+    synth_camera_brown5(&p->camera);
+    synth_target_grid(p);
+    p->n_views = 6;
+    for (size_t v = 0; v < p->n_views; v++)
+        synth_pose(p->rt[v], &p->camera, 420 + 90.0 * (double)v, 380 + 40.0 * (double)v,
+                   p->camera.fx * 0.35 + 40.0 * (double)v, 0.5, 0.3, 0.2);
+    for (size_t v = 1; v < p->n_views; v++)
+        memcpy(p->rt[v], p->rt[0], sizeof(double[3]));
+    synth_project(p, &rng, 0.3);
+    rigcal_calib_params_t prm;
+    params_for(&prm, RIGCAL_MODEL_BROWN5);
+    rigcal_calib_result_t r;
+    rigcal_calib_view_result_t vr[SYNTH_MAX_VIEWS];
+    memset(vr, 0x5a, sizeof vr);
+    rigcal_status_t st = rigcal_calibrate(&r, vr, NULL, 0, NULL, &prm, p->views, p->n_views);
+    if (st != RIGCAL_STATUS_DEGENERATE)
+        fail_msg("%s, fx %.2f (truth %.2f) sigma %.3g: %s", rigcal_status_name(st), r.camera.fx,
+                 p->camera.fx, r.sigma[0], r.message);
+    assert_true(strstr(r.message, "focal length is unobservable") ||
+                ((r.undetermined_param == 0 || r.undetermined_param == 1) &&
+                 strstr(r.message, "cannot be determined")));
+    assert_int_equal(((unsigned char *)vr)[0], 0x5a);
+    free(p);
+}
+
+/* A view whose identification is wrong throughout (its detections given in reverse order, so
+ * every id names another circle): the status and message name the view; nothing is written. */
+static void test_calib_wrongly_identified_view_named(void **state)
+{
+    (void)state;
+    synth_problem_t *p = calloc(1, sizeof *p);
+    synth_rng_t rng = {21};
+    synth_camera_brown5(&p->camera);
+    synth_target_grid(p);
+    synth_random_views(p, &rng, 10, 0.3, 1.0);
+    synth_project(p, &rng, 0.1);
+    const size_t bad = 4, n = p->views[bad].n_points;
+    for (size_t i = 0; i < n / 2; i++) {
+        rigcal_calib_point_t *a = &p->points[bad][i], *b = &p->points[bad][n - 1 - i];
+        const double u = a->uv[0], v = a->uv[1];
+        a->uv[0] = b->uv[0];
+        a->uv[1] = b->uv[1];
+        b->uv[0] = u;
+        b->uv[1] = v;
+    }
+    rigcal_calib_params_t prm;
+    params_for(&prm, RIGCAL_MODEL_BROWN5);
+    rigcal_calib_result_t r;
+    rigcal_calib_view_result_t vr[SYNTH_MAX_VIEWS];
+    memset(vr, 0x5a, sizeof vr);
+    rigcal_status_t st = rigcal_calibrate(&r, vr, NULL, 0, NULL, &prm, p->views, p->n_views);
+    if (st == RIGCAL_STATUS_OK)
+        fail_msg("accepted: rms %.3f px, %zu outliers", r.rms_px, r.n_outliers);
+    assert_non_null(strstr(r.message, "view 4"));
+    assert_int_equal(((unsigned char *)vr)[0], 0x5a);
+    free(p);
+}
+
 /* A parameter the data cannot determine: one fronto-parallel view with the principal point free
  * (a shift of the principal point equals a sideways shift of the target). */
 static void test_calib_undetermined_parameter_named(void **state)
@@ -508,6 +647,10 @@ int main(void)
         cmocka_unit_test(test_calib_wrong_identification_flagged),
         cmocka_unit_test(test_calib_bad_input),
         cmocka_unit_test(test_calib_undetermined_parameter_named),
+        cmocka_unit_test(test_calib_covariance_huber_heavy_noise),
+        cmocka_unit_test(test_calib_too_few_points_for_model),
+        cmocka_unit_test(test_calib_parallel_noisy_views_focal_reported),
+        cmocka_unit_test(test_calib_wrongly_identified_view_named),
     };
     return cmocka_run_group_tests(tests, NULL, NULL);
 }
