@@ -155,8 +155,7 @@ static void flat_free(flat_t *f)
  * C = (J^T J)^-1 at unit residual sigma, and each centre's predicted variance is
  * g_u^T C g_u + g_v^T C g_v with g its rows of J (Hartley & Zisserman 2003, sec. 5.2.3). */
 typedef struct {
-    double *centre_sd;       /* per point, sqrt(var u + var v) at sigma 1 px */
-    double intrinsic_sd[NP]; /* at sigma 1 px; 0 for fixed parameters */
+    double *centre_sd; /* per point, sqrt(var u + var v) at sigma 1 px */
 } prediction_t;
 
 static int free_params(int *idx, const rigcal_calib_params_t *prm)
@@ -199,7 +198,6 @@ static int predict(prediction_t *out, const rigcal_calib_result_t *res,
     const size_t P = (size_t)nf + 6 * f->n_views;
     double *A = calloc(P * P, sizeof *A), *g = calloc(2 * P, sizeof *g);
     out->centre_sd = calloc(f->n_points + 1, sizeof *out->centre_sd);
-    memset(out->intrinsic_sd, 0, sizeof out->intrinsic_sd);
     int rc = -1;
     if (!A || !g || !out->centre_sd)
         goto done;
@@ -253,10 +251,6 @@ static int predict(prediction_t *out, const rigcal_calib_result_t *res,
         for (size_t i = 0; i < P; i++)
             inv[i * P + c] = col[i];
     }
-    for (int a = 0; a < nf; a++)
-        out->intrinsic_sd[fidx[a]] = sqrt(inv[(size_t)a * P + (size_t)a]);
-    if (prm->equal_aspect)
-        out->intrinsic_sd[1] = out->intrinsic_sd[0];
     for (size_t j = 0; j < f->n_views; j++)
         for (size_t i = f->first[j]; i < f->first[j + 1]; i++) {
             jacobian_rows(g, P, fidx, nf, j, &res->camera, vr[j].rt_camera_target, &f->pts[i],
@@ -372,7 +366,7 @@ typedef struct {
     double sigma[MAX_LEVELS];
     /* [kind][level][param]; kind 0 gaussian, 1 uniform; param NP = the projected centres */
     double measured[2][MAX_LEVELS][NP + 1];
-    double predicted[MAX_LEVELS][NP + 1];
+    double predicted[2][MAX_LEVELS][NP + 1];
     int ok[2][MAX_LEVELS], failed[2][MAX_LEVELS];
 } noise_table_t;
 
@@ -399,19 +393,18 @@ static int test_noise(noise_table_t *t, const rigcal_calib_result_t *base,
         cv[j].points = &pts[f->first[j]];
     }
     const int np = rigcal_model_param_count(prm->model);
-    /* Predicted spread at sigma: the library's sigma scaled by sigma / its residual sigma
-     * (its covariance is sigma_r^2 (J^T J)^-1); this program's own J^T J when the residuals
-     * are exactly zero. */
-    for (int l = 0; l < t->n_levels; l++) {
-        for (int k = 0; k < np; k++)
-            t->predicted[l][k] = base->residual_sigma_px > 0
-                                     ? base->sigma[k] / base->residual_sigma_px * t->sigma[l]
-                                     : pred->intrinsic_sd[k] * t->sigma[l];
-        double acc = 0;
-        for (size_t i = 0; i < f->n_points; i++)
-            acc += pred->centre_sd[i] * pred->centre_sd[i];
-        t->predicted[l][NP] = sqrt(acc / (double)f->n_points) * t->sigma[l];
-    }
+    /* The predicted spread is the covariance the library reports on the noisy data (its
+     * sigmas, averaged over the trials): with a robust loss the M-estimator's variance is not
+     * proportional to sigma once residuals reach the loss's tails, so it cannot be scaled from
+     * the base fit. A trial's data carry the base residuals too, of sigma s_b; only the injected
+     * part varies between trials, so the share sigma / sqrt(sigma^2 + s_b^2) of the reported
+     * sigma is the prediction (exact for least squares). The centres use this program's
+     * J^T J at unit sigma times the trials' mean effective residual sigma. */
+    double centre_unit = 0;
+    for (size_t i = 0; i < f->n_points; i++)
+        centre_unit += pred->centre_sd[i] * pred->centre_sd[i];
+    centre_unit = sqrt(centre_unit / (double)f->n_points);
+    const double sb = base->residual_sigma_px;
     for (int kind = 0; kind < 2; kind++) {
         if (!(kinds & (kind ? NOISE_UNIFORM : NOISE_GAUSS)))
             continue;
@@ -420,6 +413,7 @@ static int test_noise(noise_table_t *t, const rigcal_calib_result_t *base,
             rng_t rng = {seed ^ (0x51ed270b27a0f1ull * (uint64_t)(2 * l + kind + 1))};
             spread_free(&s);
             spread_init(&s, f->n_points);
+            double sig_sum[NP] = {0}, res_sum = 0;
             char what[64];
             snprintf(what, sizeof what, "noise: %s sigma %g px", kind ? "uniform" : "gaussian",
                      t->sigma[l]);
@@ -440,11 +434,18 @@ static int test_noise(noise_table_t *t, const rigcal_calib_result_t *base,
                     continue;
                 }
                 spread_add(&s, &r, vr, f, &base->camera, base_vr);
+                for (int k = 0; k < np; k++)
+                    sig_sum[k] += r.sigma[k];
+                res_sum += r.residual_sigma_px;
             }
             t->ok[kind][l] = s.n;
-            for (int k = 0; k < np; k++)
+            const double share = t->sigma[l] / sqrt(t->sigma[l] * t->sigma[l] + sb * sb);
+            for (int k = 0; k < np; k++) {
                 t->measured[kind][l][k] = sd_of(s.sum[k], s.sum2[k], s.n);
+                t->predicted[kind][l][k] = s.n > 0 ? sig_sum[k] / s.n * share : NAN;
+            }
             t->measured[kind][l][NP] = spread_centres(&s, f->n_points);
+            t->predicted[kind][l][NP] = s.n > 0 ? centre_unit * res_sum / s.n * share : NAN;
         }
     }
     progress_done();
@@ -483,9 +484,10 @@ static void print_noise(const noise_table_t *t, const rigcal_calib_params_t *prm
             printf("%-8s", k < NP ? rigcal_calib_param_name(k) : "centres");
             for (int l = 0; l < t->n_levels; l++) {
                 char c[48];
-                snprintf(c, sizeof c, "%.3g (%.3g)", t->measured[kind][l][k], t->predicted[l][k]);
+                snprintf(c, sizeof c, "%.3g (%.3g)", t->measured[kind][l][k],
+                         t->predicted[kind][l][k]);
                 printf(" %20s", c);
-                const double ratio = t->measured[kind][l][k] / t->predicted[l][k];
+                const double ratio = t->measured[kind][l][k] / t->predicted[kind][l][k];
                 if (isfinite(ratio))
                     worst = fmax(worst, fabs(ratio - 1));
             }
@@ -496,7 +498,7 @@ static void print_noise(const noise_table_t *t, const rigcal_calib_params_t *prm
             double lo = INFINITY, hi = 0;
             for (int a = 0; a <= nf; a++) {
                 const int k = a < nf ? fidx[a] : NP;
-                const double ratio = t->measured[kind][l][k] / t->predicted[l][k];
+                const double ratio = t->measured[kind][l][k] / t->predicted[kind][l][k];
                 if (isfinite(ratio)) {
                     lo = fmin(lo, ratio);
                     hi = fmax(hi, ratio);
@@ -777,11 +779,13 @@ static int write_svg(const char *path, const noise_table_t *t, int kinds,
     const double W = 1280, H = 560;
     svg_begin(out, W, H);
     if (t && t->n_levels > 0) {
+        /* The prediction line is that of the Gaussian trials (of the uniform ones without). */
+        const int pk = kinds & NOISE_GAUSS ? 0 : 1;
         double lo = INFINITY, hi = 0;
         for (int a = 0; a <= nf; a++)
             for (int l = 0; l < t->n_levels; l++) {
-                const double vals[3] = {t->predicted[l][fidx[a]], t->measured[0][l][fidx[a]],
-                                        t->measured[1][l][fidx[a]]};
+                const double vals[3] = {t->predicted[pk][l][fidx[a]],
+                                        t->measured[0][l][fidx[a]], t->measured[1][l][fidx[a]]};
                 for (int m = 0; m < 3; m++)
                     if (vals[m] > 0 && isfinite(vals[m])) {
                         lo = fmin(lo, vals[m]);
@@ -810,7 +814,7 @@ static int write_svg(const char *path, const noise_table_t *t, int kinds,
             const char *col = colours[a % (int)(sizeof colours / sizeof colours[0])];
             double y[MAX_LEVELS];
             for (int l = 0; l < t->n_levels; l++)
-                y[l] = t->predicted[l][k];
+                y[l] = t->predicted[pk][l][k];
             svg_polyline(out, &p, t->sigma, y, t->n_levels, col, k == NP);
             for (int l = 0; l < t->n_levels; l++) {
                 if (kinds & NOISE_GAUSS)
