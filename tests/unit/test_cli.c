@@ -83,7 +83,7 @@ static void write_detections(const char *path, const synth_problem_t *p)
     assert_non_null(f);
     for (size_t v = 0; v < p->n_views; v++) {
         fprintf(f, "{\"image\": \"view%zu.png\", \"width\": %d, \"height\": %d, \"points\": [", v,
-                (int)p->camera.width, (int)p->camera.height);
+                (int)p->views[v].width, (int)p->views[v].height);
         for (size_t i = 0; i < p->views[v].n_points; i++) {
             const rigcal_calib_point_t *q = &p->views[v].points[i];
             fprintf(f, "%s{\"id\": %d, \"target\": [%.17g, %.17g], \"centre\": [%.17g, %.17g]}",
@@ -340,6 +340,62 @@ static void test_cli_calibrate_file_has_views_and_outliers(void **state)
     remove(path);
 }
 
+/* rigcal calibrate on bad input: a status, a message naming the problem, and no camera file.
+ * Each case edits one line or one view of a good set. */
+static void test_cli_calibrate_bad_input_writes_no_file(void **state)
+{
+    (void)state;
+    char path[] = "/tmp/rigcal_calbad_XXXXXX";
+    int fd = mkstemp(path);
+    assert_true(fd >= 0);
+    close(fd);
+    char cam[64];
+    snprintf(cam, sizeof cam, "%s.yaml", path);
+    synth_problem_t *p = calloc(1, sizeof *p);
+    assert_non_null(p);
+    synth_camera_brown5(&p->camera);
+    synth_target_grid(p);
+    static run_t r;
+    char args[512];
+    snprintf(args, sizeof args, "calibrate --target agrid:11x4:20:5 --detections %s -o %s", path,
+             cam);
+    for (int c = 0; c < 5; c++) {
+        synth_rng_t rng = {(uint64_t)(300 + c)};
+        synth_random_views(p, &rng, 6, 0.3, 1.0);
+        if (c == 3) { /* every view parallel to the first */
+            for (size_t v = 1; v < p->n_views; v++)
+                memcpy(p->rt[v], p->rt[0], sizeof(double[3]));
+        }
+        synth_project(p, &rng, 0.1);
+        if (c == 0) /* one image of another size */
+            p->views[2].width = 640;
+        if (c == 1) /* a NaN detection (printed "nan": JSON has none, the line is malformed) */
+            p->points[3][5].uv[0] = NAN;
+        if (c == 2) /* too few views for the model */
+            p->n_views = 1;
+        if (c == 4) { /* one view identified wrongly throughout: ids in reverse order */
+            const size_t n = p->views[1].n_points;
+            for (size_t i = 0; i < n / 2; i++) {
+                rigcal_calib_point_t t = p->points[1][i];
+                p->points[1][i].uv[0] = p->points[1][n - 1 - i].uv[0];
+                p->points[1][i].uv[1] = p->points[1][n - 1 - i].uv[1];
+                p->points[1][n - 1 - i].uv[0] = t.uv[0];
+                p->points[1][n - 1 - i].uv[1] = t.uv[1];
+            }
+        }
+        write_detections(path, p);
+        remove(cam);
+        run(&r, args);
+        static const int status[] = {4, 3, 4, 4, 4};
+        static const char *const says[] = {"one size", ":4:", "too few views", "focal", "view 1"};
+        if (r.status != status[c] || !strstr(r.err, says[c]))
+            fail_msg("case %d: status %d, stderr: %s", c, r.status, r.err);
+        assert_int_equal(access(cam, F_OK), -1);
+    }
+    free(p);
+    remove(path);
+}
+
 /* A wide-angle lens (k1 -0.35) close up: without a lens model the bent lattice of two views
  * cannot be placed on the target; the re-detection identifies through the fitted lens and
  * uses every view. */
@@ -475,6 +531,7 @@ int main(void)
         cmocka_unit_test(test_cli_validate_known_focal_and_reference),
         cmocka_unit_test(test_cli_validate_leave_one_out_and_subsets),
         cmocka_unit_test(test_cli_calibrate_file_has_views_and_outliers),
+        cmocka_unit_test(test_cli_calibrate_bad_input_writes_no_file),
         cmocka_unit_test(test_cli_calibrate_redetects_through_the_lens),
         cmocka_unit_test(test_cli_validate_bad_input),
     };
