@@ -196,9 +196,9 @@ struct BlockCovariance {
 double huber_sigma2(const Normal &ne, double dof);
 
 // s^2 (J^T J)^-1 from plain normal equations `ne` (built with robust = false), s^2 =
-// huber_sigma2(ne, dof) or `sigma2` when that is >= 0; the core block is the inverse of the Schur complement. DEGENERATE (an
-// undetermined index set) when a Jacobi-scaled block has a relative eigenvalue below 1e-12, or
-// dof <= 0.
+// huber_sigma2(ne, dof) or `sigma2` when that is >= 0; the core block is the inverse of the
+// Schur complement. DEGENERATE (an undetermined index set) when a Jacobi-scaled block has a
+// relative eigenvalue below 1e-12, or dof <= 0.
 rigcal_status_t block_covariance(BlockCovariance &c, const Normal &ne, double dof,
                                  double sigma2 = -1);
 
@@ -223,9 +223,9 @@ struct Covariance {
 };
 
 // Covariance at the solution: s^2 (J^T J)^-1 over the active points with Huber's s^2 for the
-// robust loss (huber_sigma2) or the given `sigma2` when >= 0, the intrinsic block from the inverse of the Schur complement.
-// DEGENERATE (undetermined set) when a Jacobi-scaled block has a relative eigenvalue below
-// 1e-12, or too few residuals.
+// robust loss (huber_sigma2) or the given `sigma2` when >= 0, the intrinsic block from the
+// inverse of the Schur complement. DEGENERATE (undetermined set) when a Jacobi-scaled block has
+// a relative eigenvalue below 1e-12, or too few residuals.
 rigcal_status_t covariance(Covariance &c, const State &s, const Problem &p, double sigma2 = -1);
 
 // ---- The global stage ------------------------------------------------------------------------
