@@ -200,6 +200,25 @@ double loss_weight(const Problem &p, double r2)
     }
 }
 
+double loss_dpsi_trace(const Problem &p, double r2)
+{
+    double c = p.loss_scale;
+    switch (p.loss) {
+    case RIGCAL_CALIB_LOSS_HUBER: {
+        double r = std::sqrt(r2);
+        return r <= c ? 2.0 : c / r;
+    }
+    case RIGCAL_CALIB_LOSS_CAUCHY: {
+        // psi = w r, w = 1 / (1 + r^2/c^2): d psi / d r = w I - 2 w^2 r r^T / c^2, whose trace
+        // 2 w - 2 w^2 r^2 / c^2 is 2 w^2 (as w r^2 / c^2 = 1 - w).
+        double w = 1.0 / (1.0 + r2 / (c * c));
+        return 2 * w * w;
+    }
+    default:
+        return 2.0;
+    }
+}
+
 void Normal::reset(Eigen::Index core, size_t blocks)
 {
     u.setZero(core, core);
@@ -207,7 +226,7 @@ void Normal::reset(Eigen::Index core, size_t blocks)
     w.assign(blocks, MatX6::Zero(core, 6));
     v.assign(blocks, Mat6::Zero());
     gp.assign(blocks, Vec6::Zero());
-    cost = ssr = 0;
+    cost = ssr = psi2 = dpsi = dpsi2 = 0;
     n_points = 0;
 }
 
@@ -430,14 +449,29 @@ template <typename M> double relative_eigen(const M &a, int &worst)
 
 } // namespace
 
-rigcal_status_t block_covariance(BlockCovariance &c, const Normal &ne, double dof)
+double huber_sigma2(const Normal &ne, double dof)
+{
+    // Per point, both coordinates share t = tr(d psi / d r) / 2: mean and variance of psi' over
+    // the n coordinates are those over the points.
+    const double n = 2.0 * (double)ne.n_points;
+    if (!(dof > 0) || ne.n_points == 0)
+        return 0;
+    const double mean = ne.dpsi / (double)ne.n_points;
+    if (!(mean > 0))
+        return 0;
+    const double var = std::fmax(ne.dpsi2 / (double)ne.n_points - mean * mean, 0.0);
+    const double k = 1 + (n - dof) / n * var / (mean * mean);
+    return k * k * (ne.psi2 / dof) / (mean * mean);
+}
+
+rigcal_status_t block_covariance(BlockCovariance &c, const Normal &ne, double dof, double sigma2)
 {
     const Eigen::Index m = ne.u.rows();
     const size_t nb = ne.v.size();
     c.undetermined_core = c.undetermined_block = -1;
     if (!(dof > 0))
         return RIGCAL_STATUS_DEGENERATE;
-    c.sigma2 = ne.ssr / dof;
+    c.sigma2 = sigma2 >= 0 ? sigma2 : huber_sigma2(ne, dof);
     const double tol = 1e-12;
     std::vector<Mat6> vinv(nb);
     Eigen::MatrixXd sch = ne.u;
@@ -477,7 +511,7 @@ rigcal_status_t block_covariance(BlockCovariance &c, const Normal &ne, double do
     return RIGCAL_STATUS_OK;
 }
 
-rigcal_status_t covariance(Covariance &c, const State &s, const Problem &p)
+rigcal_status_t covariance(Covariance &c, const State &s, const Problem &p, double sigma2)
 {
     Normal ne;
     c.undetermined = c.undetermined_view = -1;
@@ -485,7 +519,7 @@ rigcal_status_t covariance(Covariance &c, const State &s, const Problem &p)
         return RIGCAL_STATUS_DEGENERATE;
     const double dof = 2.0 * (double)ne.n_points - (double)p.free.size() - 6.0 * (double)p.n_views;
     BlockCovariance bc;
-    rigcal_status_t st = block_covariance(bc, ne, dof);
+    rigcal_status_t st = block_covariance(bc, ne, dof, sigma2);
     c.sigma2 = bc.sigma2;
     c.undetermined_view = bc.undetermined_block;
     if (bc.undetermined_core >= 0)
