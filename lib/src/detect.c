@@ -873,10 +873,10 @@ static void moment_ellipse(double axes[2], double *angle, const double m[3])
 
 /* Edges + conic fit of one ellipse-like boundary; 1 if it is a good ellipse. The residual limit
  * relative to size uses `r_rel` px (0: the fitted ellipse's own radius; a ring's hole passes its
- * outline's, as the print's texture is that of the whole disc). */
-static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, const rigcal_image_t *im,
-                        const double centre[2], const double axes[2], double angle,
-                        int32_t dark_inside, double r_rel)
+ * outline's, as the print's texture is that of the whole disc). `refine`: as detect_edges_impl. */
+static int fit_boundary_once(rigcal_detector_t *d, rigcal_blob_t *blob, const rigcal_image_t *im,
+                             const double centre[2], const double axes[2], double angle,
+                             int32_t dark_inside, double r_rel, int32_t refine)
 {
     size_t n = 0;
     double contrast = 0;
@@ -884,8 +884,9 @@ static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, const rigcal_
      * (detect_edges_impl), so the rays need only cross the outline near-normally; a second cast
      * from a first fit moves the centres by under 0.002 px RMS on rendered frames. */
     if (detect_edges_impl(d->edges, MAX_EDGE_POINTS, &n, &contrast, d->profiles, im, centre, axes,
-                          angle, dark_inside, 0, 1, d->edge_w) != RIGCAL_STATUS_OK ||
-        n < 6 || detect_fit_conic_weighted(blob, d->edges, d->edge_w, n) != RIGCAL_STATUS_OK)
+                          angle, dark_inside, 0, refine, d->edge_w) != RIGCAL_STATUS_OK ||
+        n < 6 || detect_fit_conic_weighted(blob, d->edges, refine ? d->edge_w : NULL, n) !=
+                     RIGCAL_STATUS_OK)
         return 0;
     blob->contrast = dark_inside ? contrast : -contrast;
     if (10 * (size_t)blob->n_edges < 7 * edge_ray_count(blob->axes, MAX_EDGE_POINTS))
@@ -897,6 +898,18 @@ static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, const rigcal_
     const double ra = blob->axes[0] / axes[0], rb = blob->axes[1] / axes[1];
     const double dc = hypot(blob->ellipse[0] - centre[0], blob->ellipse[1] - centre[1]);
     return ra > 0.7 && ra < 1.4 && rb > 0.7 && rb < 1.4 && dc < 0.25 * axes[1] + 1.0;
+}
+
+/* fit_boundary_once with the blurred-edge model, else with the mid-level crossings alone: an
+ * edge that is no blurred step (a camera's sharpening halo, a circle printed with a dark outline,
+ * JPEG ringing) misleads the model's per-pixel fit, while its mid-level crossing still lies on
+ * the outline (OpenCV's and ValidationBoof's photos). */
+static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, const rigcal_image_t *im,
+                        const double centre[2], const double axes[2], double angle,
+                        int32_t dark_inside, double r_rel)
+{
+    return fit_boundary_once(d, blob, im, centre, axes, angle, dark_inside, r_rel, 1) ||
+           fit_boundary_once(d, blob, im, centre, axes, angle, dark_inside, r_rel, 0);
 }
 
 typedef struct {

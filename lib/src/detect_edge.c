@@ -415,16 +415,22 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
         }
         const double t = (mid - v[k - 1]) / (v[k] - v[k - 1]);
         const double s = -w_in + ((k - 1) + t) * EDGE_STEP;
+        /* The ink's lowest sample inside the crossing (before v[0] is overwritten). */
+        int k_lo = 0;
+        for (int j = 1; refine && j < k; j++)
+            k_lo = v[j] < v[k_lo] ? j : k_lo;
         v[0] = (float)s;
         if (!refine)
             continue;
         double sums[5];
         /* Outwards only up to the plate's highest sample: past it the profile is flat or falls
-         * towards a neighbouring circle, whose blurred edge would pull this one. */
-        const double s_hi = -w_in + k_hi * EDGE_STEP;
+         * towards a neighbouring circle, whose blurred edge would pull this one. Inwards only
+         * down to the ink's lowest sample: a circle printed as a dark outline round a lighter
+         * fill (OpenCV's test photos) rises again inside it, and those levels are no edge. */
+        const double s_hi = -w_in + k_hi * EDGE_STEP, s_lo = -w_in + k_lo * EDGE_STEP;
         /* Half the arc length to the neighbouring rays: the strips tile the outline. */
         const double hw = M_PI * sqrt(a * a * sti * sti + b * b * cti * cti) / (double)n_rays;
-        strip_sums(sums, image, &r, s, fmax(s - strip, -w_in), fmin(s + strip, fmin(s_hi, w_end)),
+        strip_sums(sums, image, &r, s, fmax(s - strip, s_lo), fmin(s + strip, fmin(s_hi, w_end)),
                    hw, sign, ink, paper);
         for (int q = 0; q < 5; q++)
             v[1 + q] = (float)sums[q];

@@ -182,7 +182,9 @@ RIGCAL_API rigcal_status_t rigcal_identify_ws(rigcal_identify_workspace_t *works
  *                  outline: each from the grey levels of the pixels in its ray's strip, fitted by
  *                  a Gaussian-blurred step between ink and paper levels modelled around the blob
  *                  (a linear illumination across it, whose blur-induced shift of the edge is
- *                  corrected);
+ *                  corrected); a blob whose fit fails the quality filters is fitted again
+ *                  from the mid-level crossings alone (edges that are no blurred step: a
+ *                  sharpening halo, a circle printed with a dark outline);
  *   5. fit         conic fit (Halir-Flusser's stable form of Fitzgibbon's direct ellipse fit on
  *                  Hartley-normalised points, then Levenberg-Marquardt on Sampson distances,
  *                  each point weighted by its precision), residual, centre covariance,
@@ -363,12 +365,12 @@ RIGCAL_API rigcal_status_t rigcal_detect_components(rigcal_component_t *componen
  * Rays: one per 2 px of perimeter, at least 24, at most `capacity`. Along each ray the mid-level
  * crossing of the sampled profile locates the edge roughly; then the pixels of the ray's strip
  * (within half the ray spacing of it, up to 3 px either side of that crossing, not past the
- * profile's plate maximum) give the point: for a step blurred by a Gaussian of sigma (the
- * pixel's box adds 1/12 px^2) the probit Phi^-1 of the normalised level is k (d - e) at distance
- * d along the ray, k = 1 / sigma pooled over the rays, e the edge, each pixel weighted by the
- * inverse variance of its probit. Ink and paper levels: the profiles' extremes, modelled as
- * linear across the blob where they were sampled, the darker level in proportion to the brighter
- * (illumination multiplies both). A linear illumination L moves a blurred edge by
+ * profile's plate maximum nor inside its ink minimum) give the point: for a step blurred by a
+ * Gaussian of sigma (the pixel's box adds 1/12 px^2) the probit Phi^-1 of the normalised level is
+ * k (d - e) at distance d along the ray, k = 1 / sigma pooled over the rays, e the edge, each
+ * pixel weighted by the inverse variance of its probit. Ink and paper levels: the profiles'
+ * extremes, modelled as linear across the blob where they were sampled, the darker level in
+ * proportion to the brighter (illumination multiplies both). A linear illumination L moves a blurred edge by
  * -sigma^2 grad L / L; the points are corrected for it. INVAL, NOTFOUND (no ray found an edge),
  * NOMEM. */
 RIGCAL_API rigcal_status_t rigcal_detect_edges(double *points_xy, size_t capacity, size_t *count,
