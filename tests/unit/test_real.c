@@ -43,14 +43,15 @@ typedef struct {
 
 static const rset_t sets[] = {
     /* OpenCV's own symmetric 7x7 photos: the whole grid in all 14 (checked by eye, also the
-     * misses circles2, 7, 10 and 11). Radius / pitch 0.25, measured: blob radius over
+     * misses circles2, 7, 10 and 11; still missed: circles2, whose grey-filled circles with dark
+     * outlines the threshold breaks up, and circles7, a strongly distorted view). Radius / pitch 0.25, measured: blob radius over
      * nearest-neighbour distance is 0.25 head-on (circles1, circles12) */
     {"opencv_testdata_circles_acircles/circles", NULL, "grid:7x7:1:0.25", LAB_NONE, NULL, 14, 14,
      -1},
-    /* acircles1-3: OpenCV's perf-test size (7,13); 4-9 show a smaller target of undocumented
-     * size, so this spec cannot find them: no count required */
+    /* acircles1-3: OpenCV's perf-test size (7,13), the whole target in all three (checked by
+     * eye); 4-9 show a smaller target of undocumented size, not this one: 3 found, exactly */
     {"opencv_testdata_circles_acircles/asymmetric_circles", "acircles", "agrid:13x7:1:0.3",
-     LAB_NONE, NULL, 9, -1, -1},
+     LAB_NONE, NULL, 9, 3, -1},
     /* all found: every image shows the whole target */
     {"boofcv_sony_hx5v_circle_regular", NULL, "grid:8x10:25:7.5", LAB_NONE, NULL, 6, 6, -1},
     {"boofcv_sony_hx5v_circle_asym", NULL, "agrid:5x4:30:10", LAB_CENTRES, "labels_validationboof",
