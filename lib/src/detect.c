@@ -383,13 +383,47 @@ static rigcal_status_t threshold_tiles(rigcal_detector_t *d, const rigcal_image_
             const size_t k = (size_t)ty * gw + tx;
             if (hi - lo >= floor_c && hi - lo > 0) {
                 /* The pixel is foreground below thr (dark) or above it (light): round so that a
-                 * two-level image splits its levels. */
+                 * two-level image splits its levels. A candidate until compared with the
+                 * contrast around it (below): its contrast, negated. */
                 thr[k] = (lo + hi + 1) / 2;
-                dist[k] = 0;
-                any = 1;
+                dist[k] = lo - hi;
             } else {
                 dist[k] = far;
             }
+        }
+    }
+    /* A tile's own threshold needs a quarter of the strongest contrast within about 256-320 px
+     * (blocks of 8 x 8 tiles, 4 blocks either side: past the largest circle's radius), else it
+     * takes the nearest contrasted tile's: the ink of a large circle (a 12 Mpx phone photo's
+     * r = 150 px) has JPEG texture of over 30 grey levels, whose own thresholds split the circle
+     * into pieces. hmin and hmax are free again: block maxima, then their neighbourhood's. */
+    const int32_t bw = (gw + 7) / 8, bh = (gh + 7) / 8;
+    int32_t *bmax = hmin, *bref = hmax;
+    for (int32_t b = 0; b < bw * bh; b++)
+        bmax[b] = 0;
+    for (int32_t ty = 0; ty < gh; ty++) {
+        const int32_t *dr = dist + (size_t)ty * gw;
+        int32_t *br = bmax + (size_t)(ty / 8) * bw;
+        for (int32_t tx = 0; tx < gw; tx++)
+            br[tx / 8] = -dr[tx] > br[tx / 8] ? -dr[tx] : br[tx / 8];
+    }
+    for (int32_t by = 0; by < bh; by++)
+        for (int32_t bx = 0; bx < bw; bx++) {
+            int32_t m = 0;
+            for (int32_t yy = by > 4 ? by - 4 : 0; yy <= by + 4 && yy < bh; yy++)
+                for (int32_t xx = bx > 4 ? bx - 4 : 0; xx <= bx + 4 && xx < bw; xx++)
+                    m = bmax[(size_t)yy * bw + xx] > m ? bmax[(size_t)yy * bw + xx] : m;
+            bref[(size_t)by * bw + bx] = m;
+        }
+    for (int32_t ty = 0; ty < gh; ty++) {
+        int32_t *dr = dist + (size_t)ty * gw;
+        const int32_t *br = bref + (size_t)(ty / 8) * bw;
+        for (int32_t tx = 0; tx < gw; tx++) {
+            if (dr[tx] >= 0)
+                continue;
+            const int keep = -4 * dr[tx] >= br[tx / 8];
+            dr[tx] = keep ? 0 : far;
+            any |= keep;
         }
     }
     if (!any) {

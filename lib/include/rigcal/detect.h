@@ -172,9 +172,11 @@ RIGCAL_API rigcal_status_t rigcal_identify_ws(rigcal_identify_workspace_t *works
  * rigcal_detect runs, on one grey image:
  *   1. threshold   a local threshold from tile min/max (survives vignetting, uneven light,
  *                  backlit plates): each 8x8 tile gets (min + max) / 2 over its 3x3 tile
- *                  neighbourhood where that range is at least `min_contrast`, and low-contrast
- *                  tiles (inside large circles, plain paper) inherit the nearest contrasted tile's
- *                  threshold, so discs up to any radius are segmented whole;
+ *                  neighbourhood where that range is at least `min_contrast` and a quarter of the
+ *                  largest range within about 256 px, and low-contrast tiles (inside large
+ *                  circles, plain paper) inherit the nearest contrasted tile's threshold, so
+ *                  discs up to any radius are segmented whole (the ink's own texture does not
+ *                  split them);
  *   2. components  run-length connected components (4-connected) of dark (or light) pixels,
  *                  with their holes (light components enclosed by one blob: rings);
  *   3. filters     area, fill ratio against the moment ellipse, border contact;
