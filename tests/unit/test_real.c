@@ -61,7 +61,9 @@ static const rset_t sets[] = {
     /* the whole target in all 4 (the miss, image04, checked by eye) */
     {"validationboof_circle_detection_labeled/asym_distant", NULL, "agrid:5x4:30:10", LAB_CENTRES,
      NULL, 4, 4, -1},
-    /* close-ups: not every miss looked at yet: no count required */
+    /* close-ups: not every miss looked at yet: no count required. The hand labels are clicks
+     * off by up to 26 px on these r ~150 px circles (image01's circle 18: our centre at the
+     * middle of the ellipse by eye, the label 24 px right of it), so the RMS is mostly theirs */
     {"validationboof_circle_detection_labeled/asym_large", NULL, "agrid:5x4:30:10", LAB_CENTRES,
      NULL, 6, -1, -1},
     /* all found */
