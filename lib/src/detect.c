@@ -383,13 +383,47 @@ static rigcal_status_t threshold_tiles(rigcal_detector_t *d, const rigcal_image_
             const size_t k = (size_t)ty * gw + tx;
             if (hi - lo >= floor_c && hi - lo > 0) {
                 /* The pixel is foreground below thr (dark) or above it (light): round so that a
-                 * two-level image splits its levels. */
+                 * two-level image splits its levels. A candidate until compared with the
+                 * contrast around it (below): its contrast, negated. */
                 thr[k] = (lo + hi + 1) / 2;
-                dist[k] = 0;
-                any = 1;
+                dist[k] = lo - hi;
             } else {
                 dist[k] = far;
             }
+        }
+    }
+    /* A tile's own threshold needs a quarter of the strongest contrast within about 256-320 px
+     * (blocks of 8 x 8 tiles, 4 blocks either side: past the largest circle's radius), else it
+     * takes the nearest contrasted tile's: the ink of a large circle (a 12 Mpx phone photo's
+     * r = 150 px) has JPEG texture of over 30 grey levels, whose own thresholds split the circle
+     * into pieces. hmin and hmax are free again: block maxima, then their neighbourhood's. */
+    const int32_t bw = (gw + 7) / 8, bh = (gh + 7) / 8;
+    int32_t *bmax = hmin, *bref = hmax;
+    for (int32_t b = 0; b < bw * bh; b++)
+        bmax[b] = 0;
+    for (int32_t ty = 0; ty < gh; ty++) {
+        const int32_t *dr = dist + (size_t)ty * gw;
+        int32_t *br = bmax + (size_t)(ty / 8) * bw;
+        for (int32_t tx = 0; tx < gw; tx++)
+            br[tx / 8] = -dr[tx] > br[tx / 8] ? -dr[tx] : br[tx / 8];
+    }
+    for (int32_t by = 0; by < bh; by++)
+        for (int32_t bx = 0; bx < bw; bx++) {
+            int32_t m = 0;
+            for (int32_t yy = by > 4 ? by - 4 : 0; yy <= by + 4 && yy < bh; yy++)
+                for (int32_t xx = bx > 4 ? bx - 4 : 0; xx <= bx + 4 && xx < bw; xx++)
+                    m = bmax[(size_t)yy * bw + xx] > m ? bmax[(size_t)yy * bw + xx] : m;
+            bref[(size_t)by * bw + bx] = m;
+        }
+    for (int32_t ty = 0; ty < gh; ty++) {
+        int32_t *dr = dist + (size_t)ty * gw;
+        const int32_t *br = bref + (size_t)(ty / 8) * bw;
+        for (int32_t tx = 0; tx < gw; tx++) {
+            if (dr[tx] >= 0)
+                continue;
+            const int keep = -4 * dr[tx] >= br[tx / 8];
+            dr[tx] = keep ? 0 : far;
+            any |= keep;
         }
     }
     if (!any) {
@@ -873,10 +907,10 @@ static void moment_ellipse(double axes[2], double *angle, const double m[3])
 
 /* Edges + conic fit of one ellipse-like boundary; 1 if it is a good ellipse. The residual limit
  * relative to size uses `r_rel` px (0: the fitted ellipse's own radius; a ring's hole passes its
- * outline's, as the print's texture is that of the whole disc). */
-static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, const rigcal_image_t *im,
-                        const double centre[2], const double axes[2], double angle,
-                        int32_t dark_inside, double r_rel)
+ * outline's, as the print's texture is that of the whole disc). `refine`: as detect_edges_impl. */
+static int fit_boundary_once(rigcal_detector_t *d, rigcal_blob_t *blob, const rigcal_image_t *im,
+                             const double centre[2], const double axes[2], double angle,
+                             int32_t dark_inside, double r_rel, int32_t refine)
 {
     size_t n = 0;
     double contrast = 0;
@@ -884,8 +918,9 @@ static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, const rigcal_
      * (detect_edges_impl), so the rays need only cross the outline near-normally; a second cast
      * from a first fit moves the centres by under 0.002 px RMS on rendered frames. */
     if (detect_edges_impl(d->edges, MAX_EDGE_POINTS, &n, &contrast, d->profiles, im, centre, axes,
-                          angle, dark_inside, 0, 1, d->edge_w) != RIGCAL_STATUS_OK ||
-        n < 6 || detect_fit_conic_weighted(blob, d->edges, d->edge_w, n) != RIGCAL_STATUS_OK)
+                          angle, dark_inside, 0, refine, d->edge_w) != RIGCAL_STATUS_OK ||
+        n < 6 || detect_fit_conic_weighted(blob, d->edges, refine ? d->edge_w : NULL, n) !=
+                     RIGCAL_STATUS_OK)
         return 0;
     blob->contrast = dark_inside ? contrast : -contrast;
     if (10 * (size_t)blob->n_edges < 7 * edge_ray_count(blob->axes, MAX_EDGE_POINTS))
@@ -897,6 +932,18 @@ static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, const rigcal_
     const double ra = blob->axes[0] / axes[0], rb = blob->axes[1] / axes[1];
     const double dc = hypot(blob->ellipse[0] - centre[0], blob->ellipse[1] - centre[1]);
     return ra > 0.7 && ra < 1.4 && rb > 0.7 && rb < 1.4 && dc < 0.25 * axes[1] + 1.0;
+}
+
+/* fit_boundary_once with the blurred-edge model, else with the mid-level crossings alone: an
+ * edge that is no blurred step (a camera's sharpening halo, a circle printed with a dark outline,
+ * JPEG ringing) misleads the model's per-pixel fit, while its mid-level crossing still lies on
+ * the outline (OpenCV's and ValidationBoof's photos). */
+static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, const rigcal_image_t *im,
+                        const double centre[2], const double axes[2], double angle,
+                        int32_t dark_inside, double r_rel)
+{
+    return fit_boundary_once(d, blob, im, centre, axes, angle, dark_inside, r_rel, 1) ||
+           fit_boundary_once(d, blob, im, centre, axes, angle, dark_inside, r_rel, 0);
 }
 
 typedef struct {
