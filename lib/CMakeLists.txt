@@ -11,6 +11,7 @@ add_library(rigcal
   src/detect.c
   src/detect_edge.c
   src/detect_conic.cpp
+  src/detect_lens.c
   src/fsyaml.c
   src/camfile.c
   src/calib.cpp

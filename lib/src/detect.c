@@ -69,7 +69,10 @@ struct rigcal_detector {
     rigcal_blob_t *blobs;
     size_t blobs_cap;
     size_t n_blobs;
-    int32_t *blob_comp; /* component of each blob */
+    rigcal_blob_t *ublobs; /* the blobs in the camera's undistorted pinhole image */
+    size_t ublobs_cap;
+    double *lens_scratch; /* 10 per circle: detect_lens_labels_ok */
+    int32_t *blob_comp;   /* component of each blob */
     size_t blob_comp_cap;
     double edges[2 * MAX_EDGE_POINTS];
     double edge_w[MAX_EDGE_POINTS]; /* each edge point's relative precision */
@@ -179,8 +182,10 @@ rigcal_status_t rigcal_detector_create(rigcal_detector_t **out, const rigcal_tar
     d->ncentres = malloc(2 * n_circles * sizeof *d->ncentres);
     d->targets = malloc(2 * n_circles * sizeof *d->targets);
     d->conics = malloc(6 * n_circles * sizeof *d->conics);
+    d->lens_scratch = malloc(10 * n_circles * sizeof *d->lens_scratch);
     if (!d->blob_of_circle || !d->which || !d->centres || !d->ncentres || !d->targets ||
-        !d->conics || rigcal_identify_workspace_create(&d->identify_ws) != RIGCAL_STATUS_OK) {
+        !d->conics || !d->lens_scratch ||
+        rigcal_identify_workspace_create(&d->identify_ws) != RIGCAL_STATUS_OK) {
         rigcal_detector_destroy(d);
         return RIGCAL_STATUS_NOMEM;
     }
@@ -209,6 +214,8 @@ void rigcal_detector_destroy(rigcal_detector_t *d)
     free(d->bg_sums);
     free(d->comps);
     free(d->blobs);
+    free(d->ublobs);
+    free(d->lens_scratch);
     free(d->blob_comp);
     free(d->blob_of_circle);
     free(d->which);
@@ -1021,6 +1028,52 @@ static rigcal_status_t normalised_conic(rigcal_detector_t *d, double conic[6], d
     return RIGCAL_STATUS_OK;
 }
 
+/* Stage 6 with a camera: the blobs identified in the lens's undistorted pinhole image, the
+ * labels checked there (detect_lens_labels_ok); when they fail the check, or nothing is
+ * identified, the blobs are identified in the image as without a camera. */
+static rigcal_status_t identify_through_lens(rigcal_detector_t *d, rigcal_identify_result_t *ir,
+                                             const rigcal_camera_t *camera)
+{
+    const rigcal_detect_params_t *p = &d->params;
+    size_t n_circles = 0;
+    const rigcal_circle_t *circles = rigcal_target_circles(d->target, &n_circles);
+    if (!RESERVE(d, ublobs, ublobs_cap, d->n_blobs))
+        return RIGCAL_STATUS_NOMEM;
+    size_t n_failed = 0;
+    rigcal_status_t st = rigcal_blobs_undistort(d->ublobs, &n_failed, d->blobs, d->n_blobs, camera);
+    if (st == RIGCAL_STATUS_OK)
+        st = rigcal_identify_ws(d->identify_ws, d->blob_of_circle, n_circles, ir, d->ublobs,
+                                d->n_blobs, d->target, &p->identify);
+    if (st != RIGCAL_STATUS_OK && st != RIGCAL_STATUS_NOTFOUND)
+        return st;
+    char why[200];
+    double worst = 0;
+    if (st == RIGCAL_STATUS_OK && detect_lens_labels_ok(&worst, d->ublobs, d->blob_of_circle,
+                                                        circles, n_circles, d->lens_scratch))
+        return RIGCAL_STATUS_OK;
+    if (st == RIGCAL_STATUS_OK)
+        snprintf(why, sizeof why,
+                 "through the lens: %zu circles labelled off one homography (by up to %.1fx the "
+                 "tolerance): the lens does not fit the view",
+                 ir->n_identified, worst);
+    else
+        snprintf(why, sizeof why, "through the lens: %s", ir->reason);
+    rigcal_log(&p->log, RIGCAL_LOG_DEBUG,
+               "detect: %s (%zu blobs not undistorted); identifying in the image", why, n_failed);
+    /* As without a camera; the labels through the lens are dropped. */
+    memset(ir, 0, sizeof *ir);
+    for (size_t k = 0; k < n_circles; k++)
+        d->blob_of_circle[k] = -1;
+    st = rigcal_identify_ws(d->identify_ws, d->blob_of_circle, n_circles, ir, d->blobs,
+                            d->n_blobs, d->target, &p->identify);
+    if ((st == RIGCAL_STATUS_OK && !ir->complete) || st == RIGCAL_STATUS_NOTFOUND) {
+        char img[sizeof ir->reason];
+        snprintf(img, sizeof img, "%s", ir->reason);
+        snprintf(ir->reason, sizeof ir->reason, "%s; %s", img, why);
+    }
+    return st;
+}
+
 rigcal_status_t rigcal_detect(rigcal_detect_point_t *points, size_t capacity,
                               rigcal_detect_result_t *result, rigcal_detector_t *d,
                               const rigcal_image_t *image, const rigcal_camera_t *camera,
@@ -1089,10 +1142,14 @@ rigcal_status_t rigcal_detect(rigcal_detect_point_t *points, size_t capacity,
     if (d->n_blobs == 0) {
         snprintf(result->reason, sizeof result->reason, "no circle-like blobs in the image");
     } else {
-        st = p->identify_fn ? p->identify_fn(p->identify_user, d->blob_of_circle, n_circles, &ir,
-                                             d->blobs, d->n_blobs, d->target, &p->identify)
-                            : rigcal_identify_ws(d->identify_ws, d->blob_of_circle, n_circles, &ir,
-                                                 d->blobs, d->n_blobs, d->target, &p->identify);
+        if (p->identify_fn)
+            st = p->identify_fn(p->identify_user, d->blob_of_circle, n_circles, &ir, d->blobs,
+                                d->n_blobs, d->target, &p->identify);
+        else if (camera)
+            st = identify_through_lens(d, &ir, camera);
+        else
+            st = rigcal_identify_ws(d->identify_ws, d->blob_of_circle, n_circles, &ir, d->blobs,
+                                    d->n_blobs, d->target, &p->identify);
         if (st != RIGCAL_STATUS_OK && st != RIGCAL_STATUS_NOTFOUND) {
             rigcal_log(&p->log, RIGCAL_LOG_ERROR, "detect: identification failed: %s",
                        rigcal_strerror(st));

@@ -545,3 +545,9 @@ extern "C" rigcal_status_t rigcal_detect_true_centres(double *centres, double ho
         return RIGCAL_STATUS_INTERNAL;
     }
 }
+
+extern "C" void detect_conic_of_ellipse(double conic[6], const double centre[2],
+                                        const double axes[2], double angle)
+{
+    conic_from_ellipse(conic, Ellipse{centre[0], centre[1], axes[0], axes[1], angle});
+}

@@ -37,6 +37,22 @@ rigcal_status_t detect_fit_conic_weighted(rigcal_blob_t *blob, const double *poi
 rigcal_status_t detect_fit_direct(double centre[2], double axes[2], double *angle,
                                   const double *points_xy, size_t n);
 
+/* Unit-norm conic coefficients (as rigcal_blob_t.conic) of the ellipse of centre `centre`,
+ * semi-axes `axes` and major-axis direction `angle` (radians). */
+void detect_conic_of_ellipse(double conic[6], const double centre[2], const double axes[2],
+                             double angle);
+
+/* The lens check of an identification made through a camera (detect_lens.c): `ublobs` are the
+ * blobs in the undistorted pinhole image (rigcal_blobs_undistort), `blob_of_circle` the labels
+ * (n_circles entries, -1 for none). The labelled circles' true centres (from the mapped conics)
+ * must all lie on one target -> image homography within max(1.5 px, 0.1 of the circle image's
+ * radius): a lattice grown in that frame is straight, so a label off by a cell, or a lens that
+ * does not fit the view, shows as a centre off the homography. `scratch` holds 10 * n_circles
+ * doubles. Returns 1 when the labels pass (or fewer than 5 are given), 0 otherwise; `worst`
+ * (may be NULL) receives the largest distance over its tolerance. */
+int detect_lens_labels_ok(double *worst, const rigcal_blob_t *ublobs, const int32_t *blob_of_circle,
+                          const rigcal_circle_t *circles, size_t n_circles, double *scratch);
+
 #ifdef __cplusplus
 }
 #endif

@@ -167,6 +167,20 @@ RIGCAL_API rigcal_status_t rigcal_identify_ws(rigcal_identify_workspace_t *works
                                               const rigcal_target_t *target,
                                               const rigcal_identify_params_t *params);
 
+/* Identification through a lens: maps `n` blobs into the undistorted pinhole image of `camera`
+ * (the pixels a distortion-free camera with the same fx, fy, cx, cy, skew would see), where a
+ * target's lattice, bent by the lens in the image, is projective again and grows as it would
+ * without distortion. Each ellipse centre goes through rigcal_camera_unproject and
+ * rigcal_camera_pinhole; the semi-axes, angle and centre covariance through the Jacobian A = K J
+ * at the centre (the ellipse's conjugate semi-diameters map to A m1, A m2); the conic is the
+ * mapped ellipse's. Other fields are copied. A blob the model cannot undistort (or with
+ * non-finite or non-positive ellipse values) gets zero axes, which rigcal_identify ignores, and
+ * is counted in `n_failed` (may be NULL). `out` (n entries) may be `blobs`. rigcal_detect does this
+ * itself when given a camera. INVAL for NULL arguments or a camera failing rigcal_camera_check. */
+RIGCAL_API rigcal_status_t rigcal_blobs_undistort(rigcal_blob_t *out, size_t *n_failed,
+                                                  const rigcal_blob_t *blobs, size_t n,
+                                                  const rigcal_camera_t *camera);
+
 /* ---- Detection: the pipeline and its stages ------------------------------------------------
  *
  * rigcal_detect runs, on one grey image:
@@ -187,7 +201,15 @@ RIGCAL_API rigcal_status_t rigcal_identify_ws(rigcal_identify_workspace_t *works
  *                  Hartley-normalised points, then Levenberg-Marquardt on Sampson distances,
  *                  each point weighted by its precision), residual, centre covariance,
  *                  fit-quality filters;
- *   6. identify    rigcal_identify (or the params' hook);
+ *   6. identify    rigcal_identify (or the params' hook); when a camera is given (and no hook),
+ *                  on the blobs mapped into the camera's undistorted pinhole image
+ *                  (rigcal_blobs_undistort), so a strongly distorted view is identified as the
+ *                  straight lattice it is. Those labels must then pass a check: the labelled
+ *                  circles' centres in that image lie on one homography within max(1.5 px, 0.1
+ *                  of the circle's radius) (a label off by a cell, or a lens that does not fit
+ *                  the view, fails it). When the labels fail it or nothing is identified through
+ *                  the lens, the blobs are identified in the image as without a camera, and the
+ *                  reason says so ("through the lens: ...");
  *   7. centre      the true image of each circle's centre: the pole of the vanishing line
  *                  (from a homography fitted to the current centres) w.r.t. the imaged conic,
  *                  iterated; in undistorted normalised coordinates when a camera is given.
