@@ -1046,18 +1046,18 @@ static rigcal_status_t identify_through_lens(rigcal_detector_t *d, rigcal_identi
                                 d->n_blobs, d->target, &p->identify);
     if (st != RIGCAL_STATUS_OK && st != RIGCAL_STATUS_NOTFOUND)
         return st;
-    char why[200];
+    char why[120];
     double worst = 0;
     if (st == RIGCAL_STATUS_OK && detect_lens_labels_ok(&worst, d->ublobs, d->blob_of_circle,
                                                         circles, n_circles, d->lens_scratch))
         return RIGCAL_STATUS_OK;
     if (st == RIGCAL_STATUS_OK)
         snprintf(why, sizeof why,
-                 "through the lens: %zu circles labelled off one homography (by up to %.1fx the "
-                 "tolerance): the lens does not fit the view",
-                 ir->n_identified, worst);
+                 "through the lens: %zu labels off one homography (up to %.1fx the tolerance: "
+                 "the lens does not fit)",
+                 ir->n_identified, fmin(worst, 1e6));
     else
-        snprintf(why, sizeof why, "through the lens: %s", ir->reason);
+        snprintf(why, sizeof why, "through the lens: %.100s", ir->reason);
     rigcal_log(&p->log, RIGCAL_LOG_DEBUG,
                "detect: %s (%zu blobs not undistorted); identifying in the image", why, n_failed);
     /* As without a camera; the labels through the lens are dropped. */
@@ -1066,11 +1066,8 @@ static rigcal_status_t identify_through_lens(rigcal_detector_t *d, rigcal_identi
         d->blob_of_circle[k] = -1;
     st = rigcal_identify_ws(d->identify_ws, d->blob_of_circle, n_circles, ir, d->blobs,
                             d->n_blobs, d->target, &p->identify);
-    if ((st == RIGCAL_STATUS_OK && !ir->complete) || st == RIGCAL_STATUS_NOTFOUND) {
-        char img[sizeof ir->reason];
-        snprintf(img, sizeof img, "%s", ir->reason);
-        snprintf(ir->reason, sizeof ir->reason, "%s; %s", img, why);
-    }
+    if ((st == RIGCAL_STATUS_OK && !ir->complete) || st == RIGCAL_STATUS_NOTFOUND)
+        append_reason(ir->reason, sizeof ir->reason, why);
     return st;
 }
 
