@@ -906,6 +906,21 @@ static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, const rigcal_
     return ra > 0.7 && ra < 1.4 && rb > 0.7 && rb < 1.4 && dc < 0.25 * axes[1] + 1.0;
 }
 
+/* Whether a ring blob's hole, whose edges could not be fitted, has the outline's shape: the
+ * moment ellipse (semi-axes `haxes`, angle `hangle`) of the hole's pixels (already checked
+ * concentric) with the fitted outline's axis ratio within 0.1 and, unless both are near circles,
+ * its direction within 0.2 rad: a concentric circle's image under perspective has nearly the
+ * outline's shape, unlike glare or a print flaw. */
+static int hole_like_outline(const double haxes[2], double hangle, const rigcal_blob_t *b)
+{
+    if (!(haxes[1] > 0) || !(b->axes[0] > 0))
+        return 0;
+    const double rh = haxes[1] / haxes[0], ro = b->axes[1] / b->axes[0];
+    double da = fmod(fabs(hangle - b->angle), M_PI);
+    da = fmin(da, M_PI - da);
+    return fabs(rh - ro) < 0.1 && (fmax(rh, ro) > 0.85 || da < 0.2);
+}
+
 typedef struct {
     size_t rejected_size, rejected_fill, border, rejected_fit, rings;
 } filter_counts_t;
@@ -979,6 +994,13 @@ static rigcal_status_t make_blobs(rigcal_detector_t *d, const rigcal_image_t *im
                         sqrt(inner.axes[0] * inner.axes[1] / (b->axes[0] * b->axes[1]));
                     fc->rings++;
                 }
+            } else if (hole_like_outline(haxes, hangle, b)) {
+                /* A steeply seen ring's hole is a few pixels across: its rays along the minor
+                 * axis reach the outline's edge and find none, or the hole is too thin to cast
+                 * from. Its pixels still say ring, and the inner ratio from their moments. */
+                b->ring = 1;
+                b->inner_ratio = sqrt(haxes[0] * haxes[1] / (b->axes[0] * b->axes[1]));
+                fc->rings++;
             }
         }
         d->blob_comp[d->n_blobs] = (int32_t)k;
