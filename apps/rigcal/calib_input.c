@@ -244,93 +244,24 @@ void calib_images_free(images_t *im)
     im->n = 0;
 }
 
-rigcal_status_t calib_identify_undistorted(void *user, int32_t *blob_of_circle, size_t capacity,
-                                           rigcal_identify_result_t *result,
-                                           const rigcal_blob_t *blobs, size_t n_blobs,
-                                           const rigcal_target_t *target,
-                                           const rigcal_identify_params_t *params)
-{
-    calib_identify_ctx_t *ctx = user;
-    if (n_blobs > ctx->capacity) {
-        rigcal_blob_t *nb = realloc(ctx->blobs, n_blobs * sizeof *nb);
-        if (!nb)
-            return RIGCAL_STATUS_NOMEM;
-        ctx->blobs = nb;
-        ctx->capacity = n_blobs;
-    }
-    const rigcal_camera_t *c = ctx->camera;
-    for (size_t i = 0; i < n_blobs; i++) {
-        rigcal_blob_t b = blobs[i];
-        double n[2], J[4];
-        if (rigcal_camera_unproject(n, J, c, blobs[i].ellipse) != RIGCAL_STATUS_OK) {
-            b.axes[0] = b.axes[1] = 0; /* ignored by rigcal_identify */
-            ctx->blobs[i] = b;
-            continue;
-        }
-        rigcal_camera_pinhole(b.ellipse, c, n);
-        /* A = K J maps pixel offsets near the blob into the pinhole image; the ellipse's
-         * semi-axis vectors m1, m2 map to conjugate semi-diameters, whose shape matrix
-         * S = A m1 m1^T A^T + A m2 m2^T A^T has the new semi-axes as the square roots of its
-         * eigenvalues. */
-        const double A[4] = {c->fx * J[0] + c->skew * J[2], c->fx * J[1] + c->skew * J[3],
-                             c->fy * J[2], c->fy * J[3]};
-        const double ca = cos(blobs[i].angle), sa = sin(blobs[i].angle);
-        const double m[2][2] = {{blobs[i].axes[0] * ca, blobs[i].axes[0] * sa},
-                                {-blobs[i].axes[1] * sa, blobs[i].axes[1] * ca}};
-        double S[3] = {0, 0, 0}; /* xx, xy, yy */
-        for (int k = 0; k < 2; k++) {
-            const double x = A[0] * m[k][0] + A[1] * m[k][1], y = A[2] * m[k][0] + A[3] * m[k][1];
-            S[0] += x * x;
-            S[1] += x * y;
-            S[2] += y * y;
-        }
-        const double tr = S[0] + S[2], dif = S[0] - S[2];
-        const double disc = sqrt(dif * dif + 4 * S[1] * S[1]);
-        b.axes[0] = sqrt(0.5 * (tr + disc));
-        b.axes[1] = sqrt(fmax(0.5 * (tr - disc), 0));
-        b.angle = 0.5 * atan2(2 * S[1], dif);
-        ctx->blobs[i] = b;
-    }
-    return rigcal_identify(blob_of_circle, capacity, result, ctx->blobs, n_blobs, target, params);
-}
-
-void calib_identify_ctx_free(calib_identify_ctx_t *ctx)
-{
-    free(ctx->blobs);
-    ctx->blobs = NULL;
-    ctx->capacity = 0;
-}
-
 rigcal_status_t calib_fit(rigcal_calib_result_t *res, rigcal_calib_view_result_t **vr,
                           rigcal_calib_outlier_t *out, size_t out_cap,
                           const rigcal_calib_params_t *prm, views_t *vs, size_t *skipped,
                           const char *cmd, const images_t *im, const rigcal_target_t *target,
                           rigcal_detector_t *det, size_t min_points, int rounds)
 {
+    (void)target; /* the detector's */
     rigcal_status_t st = calib_solve(res, vr, out, out_cap, prm, vs);
-    /* The later rounds identify through the fitted lens. */
-    calib_identify_ctx_t ctx = {0};
-    rigcal_detector_t *det_lens = NULL;
-    if (st == RIGCAL_STATUS_OK && det && im && rounds > 0) {
-        rigcal_detect_params_t dp;
-        rigcal_detect_params_init(&dp);
-        dp.identify_fn = calib_identify_undistorted;
-        dp.identify_user = &ctx;
-        if (rigcal_detector_create(&det_lens, target, &dp) != RIGCAL_STATUS_OK) {
-            fprintf(stderr, "rigcal %s: cannot create the detector; no re-detection\n", cmd);
-            det_lens = NULL;
-        }
-    }
-    /* Re-detect with the fitted lens (the true centres are corrected in undistorted coordinates)
-     * and refit, until the RMS stops changing. */
-    for (int round = 1; st == RIGCAL_STATUS_OK && det_lens && round <= rounds; round++) {
+    /* Re-detect with the fitted lens (the detector then identifies through it, and corrects the
+     * true centres in undistorted coordinates) and refit, until the RMS stops changing. */
+    for (int round = 1; st == RIGCAL_STATUS_OK && det && im && round <= rounds; round++) {
         rigcal_camera_t cam = res->camera;
-        ctx.camera = &cam;
         double rms = res->rms_px;
+        const size_t n_before = vs->n;
         views_t nvs = {0};
         size_t nskip = 0;
         /* A failed re-detection keeps the previous round (detect_all said why). */
-        if (calib_detect_all(&nvs, &nskip, cmd, im, det_lens, &cam, min_points, round) ||
+        if (calib_detect_all(&nvs, &nskip, cmd, im, det, &cam, min_points, round) ||
             nvs.n == 0) {
             calib_views_free(&nvs);
             break;
@@ -353,13 +284,11 @@ rigcal_status_t calib_fit(rigcal_calib_result_t *res, rigcal_calib_view_result_t
         *vr = nvr;
         *res = nres;
         *skipped = nskip;
-        fprintf(stderr, "rigcal %s: round %d: rms %.4f px (was %.4f)\n", cmd, round, res->rms_px,
-                rms);
-        if (fabs(res->rms_px - rms) < 1e-3 * (rms + 1e-3))
+        fprintf(stderr, "rigcal %s: round %d: %zu views (was %zu), rms %.4f px (was %.4f)\n", cmd,
+                round, vs->n, n_before, res->rms_px, rms);
+        if (vs->n == n_before && fabs(res->rms_px - rms) < 1e-3 * (rms + 1e-3))
             break;
     }
-    rigcal_detector_destroy(det_lens);
-    calib_identify_ctx_free(&ctx);
     return st;
 }
 

@@ -62,32 +62,13 @@ rigcal_status_t calib_solve(rigcal_calib_result_t *res, rigcal_calib_view_result
                             rigcal_calib_outlier_t *out, size_t out_cap,
                             const rigcal_calib_params_t *prm, const views_t *vs);
 
-/* Identification through a lens model (a rigcal_identify_fn for rigcal_detect_params_t): the
- * blobs' ellipses are mapped into the undistorted pinhole image of `camera` (centre through
- * rigcal_camera_unproject, axes through its Jacobian) and identified there by rigcal_identify,
- * so a strongly distorted lattice is grown as the straight one it is. Blobs the model cannot
- * undistort are left out. `user` is a calib_identify_ctx_t whose camera is set before each
- * detection; its buffer grows as needed (free it with calib_identify_ctx_free). */
-typedef struct {
-    const rigcal_camera_t *camera;
-    rigcal_blob_t *blobs;
-    size_t capacity;
-} calib_identify_ctx_t;
-
-rigcal_status_t calib_identify_undistorted(void *user, int32_t *blob_of_circle, size_t capacity,
-                                           rigcal_identify_result_t *result,
-                                           const rigcal_blob_t *blobs, size_t n_blobs,
-                                           const rigcal_target_t *target,
-                                           const rigcal_identify_params_t *params);
-
-void calib_identify_ctx_free(calib_identify_ctx_t *ctx);
-
 /* calib_solve, then, with images (det not NULL), up to `rounds` re-detections with the fitted
- * lens (identification through the lens, calib_identify_undistorted, and the true centres
- * corrected in undistorted coordinates by the detector) each refitted from the previous camera,
- * until the RMS changes by less than 0.1 %. `vs`, `*vr` and `*skipped` are replaced by the last
- * round's. A round whose detection or fit fails keeps the previous one (said on stderr).
- * Returns the first fit's status. */
+ * lens (rigcal_detect given the camera: identification through the lens, so views the distortion
+ * hid from the first round are found, and the true centres corrected in undistorted
+ * coordinates) each refitted from the previous camera, until no view is added and the RMS
+ * changes by less than 0.1 %. `vs`, `*vr` and `*skipped` are replaced by the last round's. A
+ * round whose detection or fit fails keeps the previous one (said on stderr). Returns the first
+ * fit's status. */
 rigcal_status_t calib_fit(rigcal_calib_result_t *res, rigcal_calib_view_result_t **vr,
                           rigcal_calib_outlier_t *out, size_t out_cap,
                           const rigcal_calib_params_t *prm, views_t *vs, size_t *skipped,

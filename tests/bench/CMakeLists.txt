@@ -47,13 +47,11 @@ target_link_libraries(bench_stereo PRIVATE rigcal rigcal_render m)
 add_test(NAME bench_stereo_smoke COMMAND bench_stereo --quick)
 set_tests_properties(bench_stereo_smoke PROPERTIES LABELS "bench" TIMEOUT 600)
 # Calibration on rendered sets with known truth: detector + re-corrected fit against the truth.
-# It identifies through the fitted lens as rigcal calibrate does (apps/rigcal/calib_input.c).
-add_executable(bench_calib_render bench_calib_render.c ${PROJECT_SOURCE_DIR}/apps/rigcal/calib_input.c
-                                  ${PROJECT_SOURCE_DIR}/apps/rigcal/cli.c)
+# Its rounds re-detect with the fitted lens as rigcal calibrate does (apps/rigcal/calib_input.c).
+add_executable(bench_calib_render bench_calib_render.c)
 rigcal_target_defaults(bench_calib_render)
-target_include_directories(bench_calib_render PRIVATE ${PROJECT_SOURCE_DIR}/tests/unit
-                                                      ${PROJECT_SOURCE_DIR}/apps/rigcal)
-target_link_libraries(bench_calib_render PRIVATE rigcal rigcal_render rigcal_imageio m)
+target_include_directories(bench_calib_render PRIVATE ${PROJECT_SOURCE_DIR}/tests/unit)
+target_link_libraries(bench_calib_render PRIVATE rigcal rigcal_render m)
 add_test(NAME bench_calib_render_smoke COMMAND bench_calib_render --quick)
 set_tests_properties(bench_calib_render_smoke PROPERTIES LABELS "bench" TIMEOUT 900)
 # Identification soak: random rendered scenes of every layout, mislabels against the truth.

@@ -9,7 +9,6 @@
 #include <string.h>
 #include <time.h>
 
-#include "calib_input.h"
 #include "render.h"
 #include "rigcal/calib.h"
 #include "rigcal/camera.h"
@@ -236,25 +235,17 @@ static int calibrate_rendered(rigcal_calib_result_t *res, detections_t *d, const
                               const rigcal_camera_t *truth, rigcal_calib_params_t *prm,
                               int max_rounds)
 {
-    /* As rigcal calibrate: the first round without a lens model; the later ones identify
-     * through the fitted lens (calib_identify_undistorted) and correct the centres with it. */
-    calib_identify_ctx_t ctx = {0};
-    rigcal_detect_params_t dp;
-    rigcal_detect_params_init(&dp);
-    dp.identify_fn = calib_identify_undistorted;
-    dp.identify_user = &ctx;
-    rigcal_detector_t *det = NULL, *det0 = NULL;
-    if (rigcal_detector_create(&det0, target, NULL) != RIGCAL_STATUS_OK ||
-        rigcal_detector_create(&det, target, &dp) != RIGCAL_STATUS_OK) {
-        rigcal_detector_destroy(det0);
+    /* As rigcal calibrate: the first round without a lens model; the later ones with the fitted
+     * lens, which the detector identifies through and corrects the centres with. */
+    rigcal_detector_t *det = NULL;
+    if (rigcal_detector_create(&det, target, NULL) != RIGCAL_STATUS_OK)
         return -1;
-    }
     int rc = -1;
     rigcal_camera_t cam;
+    size_t n_prev = 0;
     for (int round = 0; round <= max_rounds; round++) {
         const double t0 = cpu_ms();
-        ctx.camera = &cam;
-        if (detect_views(d, round ? det : det0, r, round ? &cam : NULL) != 0 || d->n_views == 0) {
+        if (detect_views(d, det, r, round ? &cam : NULL) != 0 || d->n_views == 0) {
             printf("  %s round %d: detection failed\n", s->name, round);
             break;
         }
@@ -283,12 +274,11 @@ static int calibrate_rendered(rigcal_calib_result_t *res, detections_t *d, const
         *res = rr;
         cam = rr.camera;
         rc = 0;
-        if (round && fabs(rr.rms_px - prev) < 1e-3 * (prev + 1e-3))
+        if (round && d->n_views == n_prev && fabs(rr.rms_px - prev) < 1e-3 * (prev + 1e-3))
             break;
+        n_prev = d->n_views;
     }
     rigcal_detector_destroy(det);
-    rigcal_detector_destroy(det0);
-    calib_identify_ctx_free(&ctx);
     return rc;
 }
 
