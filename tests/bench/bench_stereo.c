@@ -139,14 +139,33 @@ static void print_outcome(const char *label, const set_t *s, const outcome_t *o)
            r->initial_disagreement_mm, r->left.fx, s->rig.left.fx, r->right.fx, s->rig.right.fx);
 }
 
+/* Detected points farther than 3 px from the true image of the centre of the circle their id
+ * names: wrong ids (a right id is within a fraction of a pixel). */
+static size_t mislabels(const frame_t *f, int side)
+{
+    size_t bad = 0;
+    for (size_t k = 0; k < f->n[side]; k++) {
+        const rigcal_calib_point_t *q = &f->pts[side][k];
+        int ok = 0;
+        for (size_t t = 0; t < f->n_truth[side] && !ok; t++) {
+            const rigcal_calib_point_t *e = &f->truth_pts[side][t];
+            ok = e->id == q->id && hypot(e->uv[0] - q->uv[0], e->uv[1] - q->uv[1]) < 3;
+        }
+        bad += !ok;
+    }
+    return bad;
+}
+
 /* Detects both images of every frame, with the given cameras (NULL: none). Returns the number
- * of pairs whose target was found whole in both images. */
-static int detect_all(int *both, frame_t *fr, int n, rigcal_detector_t *det, size_t n_circles,
-                      const rigcal_camera_t *cams, int verbose)
+ * of pairs whose target was found whole in both images; `*both` receives the number identified
+ * (4 or more circles) in both, `*wrong` the detected points with a wrong id (against the truth). */
+static int detect_all(int *both, size_t *wrong, frame_t *fr, int n, rigcal_detector_t *det,
+                      size_t n_circles, const rigcal_camera_t *cams, int verbose)
 {
     rigcal_detect_point_t *pts = calloc(n_circles, sizeof *pts);
     int whole = 0;
     *both = 0;
+    *wrong = 0;
     for (int i = 0; i < n; i++) {
         int found = 1;
         for (int side = 0; side < 2; side++) {
@@ -172,6 +191,7 @@ static int detect_all(int *both, frame_t *fr, int n, rigcal_detector_t *det, siz
                 q->uv[1] = pts[k].centre[1];
             }
             fr[i].n[side] = res.n_points;
+            *wrong += mislabels(&fr[i], side);
         }
         whole += found;
         *both += fr[i].n[0] >= 4 && fr[i].n[1] >= 4;
@@ -276,10 +296,12 @@ static int run_set(const set_t *s, int quick, int verbose)
     rigcal_detector_t *det = NULL;
     rigcal_detector_create(&det, target, NULL);
     double d0 = cpu_ms();
-    int both = 0, whole = detect_all(&both, fr, n, det, nc, NULL, verbose);
+    int both = 0;
+    size_t wrong = 0;
+    int whole = detect_all(&both, &wrong, fr, n, det, nc, NULL, verbose);
     printf("  round 0: detection without a lens model: target identified in both images in "
-           "%d/%d pairs, whole in both in %d (%.0f ms cpu)\n",
-           both, n, whole, cpu_ms() - d0);
+           "%d/%d pairs, whole in both in %d, wrong ids %zu (%.0f ms cpu)\n",
+           both, n, whole, wrong, cpu_ms() - d0);
     o = solve(s, fr, n, 0, RIGCAL_CALIB_GLOBAL_NONE);
     print_outcome("round 0 stereo", s, &o);
     /* As `rigcal calibrate` does: each camera fitted to the views it identified, then the
@@ -306,10 +328,11 @@ static int run_set(const set_t *s, int quick, int verbose)
     }
     for (int round = 1; cams_ok && round <= 2; round++) {
         d0 = cpu_ms();
-        whole = detect_all(&both, fr, n, det, nc, cams, verbose);
+        whole = detect_all(&both, &wrong, fr, n, det, nc, cams, verbose);
         printf("  round %d: detection with the %s cameras: target identified in both images in "
-               "%d/%d pairs, whole in both in %d (%.0f ms cpu)\n",
-               round, round == 1 ? "mono-fitted" : "round-1 stereo", both, n, whole, cpu_ms() - d0);
+               "%d/%d pairs, whole in both in %d, wrong ids %zu (%.0f ms cpu)\n",
+               round, round == 1 ? "mono-fitted" : "round-1 stereo", both, n, whole, wrong,
+               cpu_ms() - d0);
         char label[64];
         snprintf(label, sizeof label, "round %d stereo", round);
         o = solve(s, fr, n, 0, RIGCAL_CALIB_GLOBAL_NONE);

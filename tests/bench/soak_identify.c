@@ -445,7 +445,14 @@ typedef struct {
     rigcal_detect_point_t *pts;
     rigcal_detector_t *det;
     rigcal_camera_t cam;
+    /* --lens: the camera given to the detector, the true one with k1 off by up to 10 % and the
+     * focal length by up to 1 % (as a first fit would be) */
+    rigcal_camera_t det_cam;
 } work_t;
+
+/* --lens K1: scenes through a lens of k1 = K1 (k2 = -0.37 K1, wide angle: f 400-800 px) and
+ * detection given an approximate camera; 0: pinhole scenes, detection without a camera. */
+static double lens_k1 = 0;
 
 static void photometry(rigcal_render_params_t *rp, rng_t *rng)
 {
@@ -466,9 +473,17 @@ static void photometry(rigcal_render_params_t *rp, rng_t *rng)
 static int make_scene(work_t *w, rng_t *rng, const lay_t *L, int sc)
 {
     const rigcal_target_t *rtar = L->render_target ? L->render_target : L->det_target;
-    rigcal_camera_init(&w->cam, RIGCAL_MODEL_PINHOLE, W, H, 1, 1, (W - 1) / 2.0, (H - 1) / 2.0);
-    const double f = uniform(rng, 800, 1600);
+    rigcal_camera_init(&w->cam, lens_k1 != 0 ? RIGCAL_MODEL_BROWN5 : RIGCAL_MODEL_PINHOLE, W, H,
+                       1, 1, (W - 1) / 2.0, (H - 1) / 2.0);
+    const double f = lens_k1 != 0 ? uniform(rng, 400, 800) : uniform(rng, 800, 1600);
     w->cam.fx = w->cam.fy = f;
+    if (lens_k1 != 0) {
+        w->cam.dist[0] = lens_k1;
+        w->cam.dist[1] = -0.37 * lens_k1;
+        w->det_cam = w->cam;
+        w->det_cam.dist[0] *= 1 + uniform(rng, -0.1, 0.1);
+        w->det_cam.fx = w->det_cam.fy = f * (1 + uniform(rng, -0.01, 0.01));
+    }
     rigcal_render_params_t rp;
     photometry(&rp, rng);
     const int ninst = sc == SC_TWO ? 2 : 1;
@@ -556,24 +571,37 @@ int main(int argc, char **argv)
             total = (size_t)strtoul(argv[++i], NULL, 10);
         else if (!strcmp(argv[i], "-v"))
             verbose = 1;
+        else if (!strcmp(argv[i], "--lens") && i + 1 < argc)
+            lens_k1 = strtod(argv[++i], NULL);
         else if (!strcmp(argv[i], "--layouts") && i + 1 < argc &&
                  sscanf(argv[i + 1], "%zu-%zu", &l0, &l1) == 2 && l0 <= l1 && l1 < NLAYOUTS)
             i++;
         else {
             fprintf(stderr,
-                    "usage: soak_identify [--quick | --scenes N] [--layouts A-B] [-v]\n"
+                    "usage: soak_identify [--quick | --scenes N] [--layouts A-B] [--lens K1] "
+                    "[-v]\n"
                     "  renders N random scenes (default 10000) spread evenly over %zu "
                     "layouts x %d classes,\n"
                     "  detects each and checks every identified circle against the "
-                    "renderer's truth\n",
+                    "renderer's truth\n"
+                    "  --lens K1  through a lens of k1 = K1 (k2 = -0.37 K1, f 400-800 px), "
+                    "detected\n"
+                    "             with a camera whose k1 is off by up to 10 %% and f by 1 %% "
+                    "(identification\n"
+                    "             through the lens)\n",
                     NLAYOUTS, SC_COUNT);
             return 2;
         }
     }
     const size_t per = (total + NLAYOUTS * SC_COUNT - 1) / (NLAYOUTS * SC_COUNT);
     printf("soak_identify: %zu scenes per layout and class (%zu in all), %dx%d, radius 4-30 px "
-           "(two targets 4-15), tilt 0-70 deg, blur 0.5-1.5, noise 1-3\n",
+           "(two targets 4-15), tilt 0-70 deg, blur 0.5-1.5, noise 1-3",
            per, per * NLAYOUTS * SC_COUNT, W, H);
+    if (lens_k1 != 0)
+        printf(", lens k1 %g k2 %g (f 400-800 px), detected with the camera off by up to 10 %% in "
+               "k1 and 1 %% in f",
+               lens_k1, -0.37 * lens_k1);
+    printf("\n");
     score_t tot[SC_COUNT];
     memset(tot, 0, sizeof tot);
     int rc = 0;
@@ -607,7 +635,8 @@ int main(int argc, char **argv)
                     continue;
                 }
                 rigcal_detect_result_t res;
-                rigcal_status_t st = rigcal_detect(w.pts, L.sy.n, &res, w.det, &w.img, NULL, NULL);
+                rigcal_status_t st = rigcal_detect(w.pts, L.sy.n, &res, w.det, &w.img,
+                                                  lens_k1 != 0 ? &w.det_cam : NULL, NULL);
                 s[sc].scenes++;
                 if (st != RIGCAL_STATUS_OK) {
                     fprintf(stderr, "soak_identify: %s: rigcal_detect: %s\n", layouts[li].name,
