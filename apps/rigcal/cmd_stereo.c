@@ -28,7 +28,9 @@ static const char help[] =
     "       rigcal stereo --target SPEC [OPTIONS] -o RIG.yaml RECORDING_DIR\n"
     "\n"
     "Calibrates a stereo rig from simultaneous pairs of photos of a planar circle target:\n"
-    "detects the circles in both images of every pair, calibrates each camera, estimates the\n"
+    "detects the circles in both images of every pair (when some pair is not found in both,\n"
+    "each camera is first calibrated alone from its views and those pairs detected again\n"
+    "through its lens), calibrates each camera, estimates the\n"
     "right camera's pose relative to the left two ways (from the per-view target poses and\n"
     "from the essential matrix), refines everything jointly, re-detects with the fitted lenses\n"
     "and refits, and writes a rig file that OpenCV's FileStorage reads (K1 D1 K2 D2 R T E F R1\n"
@@ -60,7 +62,8 @@ static const char help[] =
     "  --pair-rejection DEG drop pairs whose relative pose is this far from the robust average\n"
     "                       (default 1)\n"
     "  --min-baseline MM    refuse a rig with a shorter baseline (default 1)\n"
-    "  --rounds N           re-detections with the fitted lenses (default 1)\n"
+    "  --rounds N           re-detections with the fitted lenses, until no pair is added and\n"
+    "                       the rms settles (default at most 3)\n"
     "  --allow-swapped      write the rig even when the right camera comes out on the left\n"
     "\n"
     "output:\n"
@@ -128,6 +131,7 @@ typedef struct {
     size_t n_points[2];
     char reason[2][160]; /* the detector's reason when a side is incomplete */
     int usable;          /* both sides found, ids consistent */
+    int recovered;       /* made usable by the lens pass */
     char skip[200];      /* why not usable */
 } pair_in_t;
 
@@ -423,16 +427,19 @@ static int load_images(pairs_in_t *ps)
     return 0;
 }
 
-/* Detects both sides of every pair (with the given lenses when not NULL) and decides which
- * pairs are usable. Returns 0 or a CLI exit code. */
+/* Detects both sides of every pair (only the unusable ones when `only_unusable`; with the given
+ * lenses when not NULL: the detector then identifies through them) and decides which pairs are
+ * usable. Returns 0 or a CLI exit code. */
 static int detect_pairs(pairs_in_t *ps, rigcal_detector_t *det, const rigcal_camera_t *cams[2],
-                        size_t min_points, int round)
+                        size_t min_points, int round, int only_unusable)
 {
     const int tty = isatty(2);
     rigcal_detect_point_t *pts = NULL;
     size_t cap = 0;
     for (size_t i = 0; i < ps->n; i++) {
         pair_in_t *p = &ps->p[i];
+        if (only_unusable && p->usable)
+            continue;
         if (tty)
             fprintf(stderr, "\rrigcal %s: round %d: detecting pair %zu/%zu", CMD, round, i + 1,
                     ps->n);
@@ -496,10 +503,77 @@ static int detect_pairs(pairs_in_t *ps, rigcal_detector_t *det, const rigcal_cam
             else
                 p->usable = 1;
         }
+        p->recovered |= only_unusable && p->usable;
     }
     if (tty)
         fputc('\n', stderr);
     free(pts);
+    return 0;
+}
+
+static size_t count_usable(const pairs_in_t *ps)
+{
+    size_t n = 0;
+    for (size_t i = 0; i < ps->n; i++)
+        n += ps->p[i].usable != 0;
+    return n;
+}
+
+/* The lens pass, when some pairs are not usable: each camera calibrated alone from every view
+ * it identified (a pair seen by one camera only counts for that camera; a camera given by file
+ * is taken as it is), then the unusable pairs detected again through those lenses, which
+ * identifies views the distortion hid (a lattice grown in the image bends with the lens).
+ * Returns 0 (also when a camera cannot be calibrated: then nothing is redone) or a CLI exit
+ * code. */
+static int lens_pass(pairs_in_t *ps, rigcal_detector_t *det, const rigcal_stereo_params_t *prm,
+                     size_t min_points)
+{
+    const size_t before = count_usable(ps);
+    if (before == ps->n)
+        return 0;
+    rigcal_camera_t cams[2];
+    const rigcal_camera_t *given[2] = {prm->left_camera, prm->right_camera};
+    rigcal_calib_view_t *views = calloc(ps->n, sizeof *views);
+    if (!views)
+        return cli_error(CLI_EXIT_FAILURE, CMD, "out of memory");
+    for (int s = 0; s < 2; s++) {
+        if (given[s]) {
+            cams[s] = *given[s];
+            continue;
+        }
+        size_t nv = 0;
+        for (size_t i = 0; i < ps->n; i++)
+            if (ps->p[i].n_points[s] >= min_points)
+                views[nv++] = (rigcal_calib_view_t){ps->p[i].points[s], ps->p[i].n_points[s],
+                                                    ps->p[i].image[s].width,
+                                                    ps->p[i].image[s].height};
+        rigcal_calib_result_t cr;
+        rigcal_status_t st =
+            rigcal_calibrate(&cr, NULL, NULL, 0, NULL, s ? &prm->right : &prm->left, views, nv);
+        if (st != RIGCAL_STATUS_OK) {
+            fprintf(stderr, "rigcal %s: the %s camera alone from its %zu views: %s; no lens pass\n",
+                    CMD, s ? "right" : "left", nv, cr.message);
+            free(views);
+            return 0;
+        }
+        fprintf(stderr, "rigcal %s: the %s camera alone from its %zu views: rms %.4f px\n", CMD,
+                s ? "right" : "left", nv, cr.rms_px);
+        cams[s] = cr.camera;
+    }
+    free(views);
+    const rigcal_camera_t *cp[2] = {&cams[0], &cams[1]};
+    int rc = detect_pairs(ps, det, cp, min_points, 0, 1);
+    if (rc)
+        return rc;
+    fprintf(stderr, "rigcal %s: lens pass: %zu of %zu unusable pairs recovered through the lenses",
+            CMD, count_usable(ps) - before, ps->n - before);
+    const char *sep = ": ";
+    for (size_t i = 0; i < ps->n; i++)
+        if (ps->p[i].usable && ps->p[i].recovered) {
+            fprintf(stderr, "%s%s", sep, ps->p[i].label);
+            sep = ", ";
+        }
+    fputc('\n', stderr);
     return 0;
 }
 
@@ -635,7 +709,7 @@ static int load_camera(rigcal_camera_t *cam, const char *path)
 static int run(int argc, char **argv)
 {
     const char *target_spec = NULL, *output = NULL, *cam_path[2] = {NULL, NULL};
-    int min_points = 0, rounds = 1, verbose = 0, by_timestamp = 0, allow_swapped = 0;
+    int min_points = 0, rounds = 3, verbose = 0, by_timestamp = 0, allow_swapped = 0;
     int fix_intrinsics = 0;
     double tolerance_ms = 1;
     uint32_t fix = 0, free_mask = 0;
@@ -783,7 +857,9 @@ static int run(int argc, char **argv)
     }
     const rigcal_camera_t *given[2] = {prm.left_camera, prm.right_camera};
     rc = detect_pairs(&ps, det, prm.left_camera && prm.right_camera ? given : NULL,
-                      (size_t)min_points, 0);
+                      (size_t)min_points, 0, 0);
+    if (rc == 0 && !fix_intrinsics)
+        rc = lens_pass(&ps, det, &prm, (size_t)min_points);
     if (rc)
         goto done;
     size_t skipped = 0;
@@ -796,13 +872,15 @@ static int run(int argc, char **argv)
     fprintf(stderr, "rigcal %s: fitting %s to %zu pairs\n", CMD, rigcal_model_name(model),
             ps.n - skipped);
     rigcal_status_t st = fit_pairs(&fit, &ps, &prm);
-    /* Re-detect with the fitted lenses (true centres corrected in undistorted coordinates) and
-     * refit from them; a round that fails keeps the previous one. */
+    /* Re-detect with the fitted lenses (identification through them, true centres corrected in
+     * undistorted coordinates) and refit from them, until no pair is added and the RMS changes
+     * by less than 0.1 %; a round that fails keeps the previous one. */
     for (int round = 1; st == RIGCAL_STATUS_OK && round <= rounds && !fix_intrinsics; round++) {
         rigcal_camera_t cams[2] = {fit.res.left, fit.res.right};
         const rigcal_camera_t *cp[2] = {&cams[0], &cams[1]};
+        const size_t usable_before = fit.n;
         /* The detections are replaced in place; the fit kept says which pairs it used. */
-        if (detect_pairs(&ps, det, cp, (size_t)min_points, round))
+        if (detect_pairs(&ps, det, cp, (size_t)min_points, round, 0))
             break;
         rigcal_stereo_params_t p2 = prm;
         p2.left_camera = &cams[0];
@@ -815,10 +893,14 @@ static int run(int argc, char **argv)
             fit_free(&next);
             break;
         }
-        fprintf(stderr, "rigcal %s: round %d: rms %.4f px (was %.4f)\n", CMD, round,
-                next.res.rms_px, fit.res.rms_px);
+        fprintf(stderr, "rigcal %s: round %d: %zu pairs (was %zu), rms %.4f px (was %.4f)\n", CMD,
+                round, next.n, usable_before, next.res.rms_px, fit.res.rms_px);
+        const int settled = next.n == usable_before &&
+                            fabs(next.res.rms_px - fit.res.rms_px) < 1e-3 * (fit.res.rms_px + 1e-3);
         fit_free(&fit);
         fit = next;
+        if (settled)
+            break;
     }
     if (st != RIGCAL_STATUS_OK) {
         rc = cli_error(CLI_EXIT_FAILURE, CMD, "%s: %s", rigcal_status_name(st), fit.res.message);
