@@ -45,9 +45,11 @@ void detect_conic_of_ellipse(double conic[6], const double centre[2], const doub
 /* The lens check of an identification made through a camera (detect_lens.c): `ublobs` are the
  * blobs in the undistorted pinhole image (rigcal_blobs_undistort), `blob_of_circle` the labels
  * (n_circles entries, -1 for none). The labelled circles' true centres (from the mapped conics)
- * must all lie on one target -> image homography within max(1.5 px, 0.1 of the circle image's
- * radius): a lattice grown in that frame is straight, so a label off by a cell, or a lens that
- * does not fit the view, shows as a centre off the homography. `scratch` holds 10 * n_circles
+ * must all lie on one target -> image homography within max(1.5 px, 0.25 of the circle image's
+ * radius, at most an eighth of a cell since neighbours are two radii apart or more): a lattice
+ * grown in that frame is straight, so a label off by a cell, or a lens that does not fit the
+ * view, shows as a centre off the homography, while a lens a first fit gives (k1 10 % off moves
+ * the centres by about 1.5 px on a steep wide-angle view) passes. `scratch` holds 10 * n_circles
  * doubles. Returns 1 when the labels pass (or fewer than 5 are given), 0 otherwise; `worst`
  * (may be NULL) receives the largest distance over its tolerance. */
 int detect_lens_labels_ok(double *worst, const rigcal_blob_t *ublobs, const int32_t *blob_of_circle,

@@ -110,7 +110,7 @@ int detect_lens_labels_ok(double *worst, const rigcal_blob_t *ublobs, const int3
         const double u = (h[0] * t[0] + h[1] * t[1] + h[2]) / w,
                      v = (h[3] * t[0] + h[4] * t[1] + h[5]) / w;
         const double r = sqrt(ublobs[bi].axes[0] * ublobs[bi].axes[1]);
-        const double tol = fmax(1.5, 0.1 * r), e = hypot(u - q[0], v - q[1]);
+        const double tol = fmax(1.5, 0.25 * r), e = hypot(u - q[0], v - q[1]);
         if (!(e <= tol))
             ok = 0;
         if (worst && e / tol > *worst)

@@ -789,6 +789,107 @@ static void detect_no_wrong_ids(const scene_t *s, const rigcal_image_t *im,
     rigcal_detector_destroy(det);
 }
 
+/* A steep view through a wide-angle lens (k1 -0.35): the lattice bends in the image, and grown
+ * there it is lost or cut short; given the camera, the detector identifies it in the lens's
+ * undistorted image, every circle, each at its own centre. An approximate camera (k1 10 % off,
+ * as a first fit gives) or a wrong one (no distortion, or the opposite sign) never gives a wrong
+ * id: it identifies, falls back to the image, or finds nothing. */
+static void test_detect_through_lens_wide_angle(void **state)
+{
+    (void)state;
+    scene_t s;
+    memset(&s, 0, sizeof s);
+    rigcal_target_error_t err;
+    assert_int_equal(rigcal_target_from_spec(&s.target, &err, "agrid:7x5:40:14"),
+                     RIGCAL_STATUS_OK);
+    rigcal_target_info_t info;
+    rigcal_target_get_info(&info, s.target);
+    assert_int_equal(
+        rigcal_camera_init(&s.camera, RIGCAL_MODEL_BROWN5, 640, 480, 320, 320, 320.9, 241.5),
+        RIGCAL_STATUS_OK);
+    s.camera.dist[0] = -0.35;
+    s.camera.dist[1] = 0.13;
+    make_pose(s.rt, &info, 50 * M_PI / 180, 0.0, 0.2, 0.08, -0.05, 380);
+    assert_int_equal(rigcal_image_alloc(&s.image, 640, 480, RIGCAL_IMAGE_GREY8), RIGCAL_STATUS_OK);
+    rigcal_render_params_t rp;
+    rigcal_render_params_init(&rp);
+    rp.blur = 0.8;
+    rp.noise = 2;
+    rp.seed = 7;
+    assert_int_equal(rigcal_render(&s.image, &rp, &s.camera, s.rt, s.target), RIGCAL_STATUS_OK);
+    assert_int_equal(rigcal_render_truth(s.truth, 64, &s.n, &s.camera, s.rt, s.target),
+                     RIGCAL_STATUS_OK);
+    for (size_t k = 0; k < s.n; k++)
+        assert_int_equal(s.truth[k].visibility, RIGCAL_RENDER_VISIBLE);
+    rigcal_detector_t *det;
+    assert_int_equal(rigcal_detector_create(&det, s.target, NULL), RIGCAL_STATUS_OK);
+    rigcal_camera_t cams[4] = {s.camera, s.camera, s.camera, s.camera};
+    cams[1].dist[0] *= 0.9;
+    cams[1].fx = cams[1].fy = 322;
+    cams[2].dist[0] = cams[2].dist[1] = 0;
+    cams[3].dist[0] = 0.2;
+    cams[3].dist[1] = 0;
+    rigcal_detect_point_t pts[64];
+    rigcal_detect_result_t res;
+    for (int c = -1; c < 4; c++) {
+        assert_int_equal(rigcal_detect(pts, 64, &res, det, &s.image, c < 0 ? NULL : &cams[c], NULL),
+                         RIGCAL_STATUS_OK);
+        if (c == 0) {
+            assert_int_equal(res.outcome, RIGCAL_DETECT_FOUND);
+            assert_int_equal(res.n_points, s.n);
+        }
+        for (size_t j = 0; j < res.n_points; j++) {
+            const rigcal_render_truth_point_t *t = truth_of(&s, pts[j].id);
+            assert_non_null(t);
+            const double e = hypot(pts[j].centre[0] - t->centre[0], pts[j].centre[1] - t->centre[1]);
+            assert_true(e < (c == 0 ? 0.1 : 0.5 * pts[j].axes[1]));
+        }
+    }
+    rigcal_detector_destroy(det);
+    scene_free(&s);
+}
+
+/* rigcal_blobs_undistort: a distortion-free camera maps a blob onto itself; a blob the model
+ * cannot take gets zero axes and is counted; bad arguments are refused. */
+static void test_detect_blobs_undistort(void **state)
+{
+    (void)state;
+    rigcal_camera_t cam;
+    assert_int_equal(rigcal_camera_init(&cam, RIGCAL_MODEL_BROWN5, 640, 480, 500, 480, 320, 240),
+                     RIGCAL_STATUS_OK);
+    rigcal_blob_t in[2], out[2];
+    memset(in, 0, sizeof in);
+    in[0].ellipse[0] = 100.5;
+    in[0].ellipse[1] = 380.25;
+    in[0].axes[0] = 12;
+    in[0].axes[1] = 7;
+    in[0].angle = 0.4;
+    in[0].cov[0] = in[0].cov[3] = 1e-4;
+    in[0].ring = 1;
+    in[0].inner_ratio = 0.4;
+    in[1] = in[0];
+    in[1].axes[1] = NAN;
+    size_t failed = 9;
+    assert_int_equal(rigcal_blobs_undistort(out, &failed, in, 2, &cam), RIGCAL_STATUS_OK);
+    assert_int_equal(failed, 1);
+    assert_true(fabs(out[0].ellipse[0] - in[0].ellipse[0]) < 1e-9);
+    assert_true(fabs(out[0].ellipse[1] - in[0].ellipse[1]) < 1e-9);
+    assert_true(fabs(out[0].axes[0] - 12) < 1e-9 && fabs(out[0].axes[1] - 7) < 1e-9);
+    assert_true(fabs(out[0].angle - 0.4) < 1e-9);
+    assert_true(fabs(out[0].cov[0] - 1e-4) < 1e-12 && fabs(out[0].cov[1]) < 1e-12);
+    assert_int_equal(out[0].ring, 1);
+    assert_true(out[1].axes[0] == 0 && out[1].axes[1] == 0);
+    /* barrel distortion: undistorting moves an off-centre blob outwards and enlarges it */
+    cam.dist[0] = -0.3;
+    assert_int_equal(rigcal_blobs_undistort(out, NULL, in, 1, &cam), RIGCAL_STATUS_OK);
+    assert_true(out[0].ellipse[0] < in[0].ellipse[0] && out[0].ellipse[1] > in[0].ellipse[1]);
+    assert_true(out[0].axes[0] * out[0].axes[1] > 12 * 7);
+    assert_int_equal(rigcal_blobs_undistort(out, NULL, in, 1, NULL), RIGCAL_STATUS_INVAL);
+    assert_int_equal(rigcal_blobs_undistort(NULL, NULL, in, 1, &cam), RIGCAL_STATUS_INVAL);
+    cam.fx = -1;
+    assert_int_equal(rigcal_blobs_undistort(out, NULL, in, 1, &cam), RIGCAL_STATUS_INVAL);
+}
+
 static void test_detect_bad_input_plain_images(void **state)
 {
     (void)state;
@@ -966,6 +1067,8 @@ int main(void)
         cmocka_unit_test(test_detect_edges_illumination_gradient),
         cmocka_unit_test(test_detect_cumcm2008_identified),
         cmocka_unit_test(test_detect_grey16),
+        cmocka_unit_test(test_detect_through_lens_wide_angle),
+        cmocka_unit_test(test_detect_blobs_undistort),
         cmocka_unit_test(test_detect_bad_input_plain_images),
         cmocka_unit_test(test_detect_bad_input_border_cut),
         cmocka_unit_test(test_detect_bad_input_two_targets),

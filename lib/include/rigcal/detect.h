@@ -205,7 +205,7 @@ RIGCAL_API rigcal_status_t rigcal_blobs_undistort(rigcal_blob_t *out, size_t *n_
  *                  on the blobs mapped into the camera's undistorted pinhole image
  *                  (rigcal_blobs_undistort), so a strongly distorted view is identified as the
  *                  straight lattice it is. Those labels must then pass a check: the labelled
- *                  circles' centres in that image lie on one homography within max(1.5 px, 0.1
+ *                  circles' centres in that image lie on one homography within max(1.5 px, 0.25
  *                  of the circle's radius) (a label off by a cell, or a lens that does not fit
  *                  the view, fails it). When the labels fail it or nothing is identified through
  *                  the lens, the blobs are identified in the image as without a camera, and the
