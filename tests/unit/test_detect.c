@@ -115,6 +115,28 @@ static void scene_render(scene_t *s, const char *spec, int32_t w, int32_t h, dou
     scene_render_with(s, spec, w, h, f, tilt_deg, spin, ox, oy, z, &rp);
 }
 
+/* A scene through a brown5 lens of focal `f`, principal point (cx, cy) and k1, k2 = `k`; `pose`
+ * holds make_pose's tilt (rad), axis angle, spin, ox, oy and z. */
+static void scene_render_lens(scene_t *s, const char *spec, int32_t w, int32_t h, double f,
+                              double cx, double cy, const double k[2], const double pose[6],
+                              const rigcal_render_params_t *rp)
+{
+    memset(s, 0, sizeof *s);
+    rigcal_target_error_t err;
+    assert_int_equal(rigcal_target_from_spec(&s->target, &err, spec), RIGCAL_STATUS_OK);
+    rigcal_target_info_t info;
+    rigcal_target_get_info(&info, s->target);
+    assert_int_equal(rigcal_camera_init(&s->camera, RIGCAL_MODEL_BROWN5, w, h, f, f, cx, cy),
+                     RIGCAL_STATUS_OK);
+    s->camera.dist[0] = k[0];
+    s->camera.dist[1] = k[1];
+    make_pose(s->rt, &info, pose[0], pose[1], pose[2], pose[3], pose[4], pose[5]);
+    assert_int_equal(rigcal_image_alloc(&s->image, w, h, RIGCAL_IMAGE_GREY8), RIGCAL_STATUS_OK);
+    assert_int_equal(rigcal_render(&s->image, rp, &s->camera, s->rt, s->target), RIGCAL_STATUS_OK);
+    assert_int_equal(rigcal_render_truth(s->truth, 64, &s->n, &s->camera, s->rt, s->target),
+                     RIGCAL_STATUS_OK);
+}
+
 static void scene_free(scene_t *s)
 {
     rigcal_image_free(&s->image);
@@ -628,25 +650,13 @@ static void test_detect_true_centre_distorted(void **state)
 {
     (void)state;
     scene_t s;
-    memset(&s, 0, sizeof s);
-    rigcal_target_error_t err;
-    assert_int_equal(rigcal_target_from_spec(&s.target, &err, "cumcm2008"), RIGCAL_STATUS_OK);
-    rigcal_target_info_t info;
-    rigcal_target_get_info(&info, s.target);
-    assert_int_equal(
-        rigcal_camera_init(&s.camera, RIGCAL_MODEL_BROWN5, 1024, 768, 700, 700, 511.5, 383.5),
-        RIGCAL_STATUS_OK);
-    s.camera.dist[0] = -0.3;
-    s.camera.dist[1] = 0.1;
-    make_pose(s.rt, &info, 40 * M_PI / 180, 1.0, 0.2, 0.35, 0.2, 700 * 12 / 40.0);
-    assert_int_equal(rigcal_image_alloc(&s.image, 1024, 768, RIGCAL_IMAGE_GREY8), RIGCAL_STATUS_OK);
     rigcal_render_params_t rp;
     rigcal_render_params_init(&rp);
     rp.blur = 0.8;
     rp.noise = 1;
-    assert_int_equal(rigcal_render(&s.image, &rp, &s.camera, s.rt, s.target), RIGCAL_STATUS_OK);
-    assert_int_equal(rigcal_render_truth(s.truth, 64, &s.n, &s.camera, s.rt, s.target),
-                     RIGCAL_STATUS_OK);
+    const double k[2] = {-0.3, 0.1},
+                 pose[6] = {40 * M_PI / 180, 1.0, 0.2, 0.35, 0.2, 700 * 12 / 40.0};
+    scene_render_lens(&s, "cumcm2008", 1024, 768, 700, 511.5, 383.5, k, pose, &rp);
     rigcal_detect_params_t p;
     rigcal_detect_params_init(&p);
     p.identify_fn = truth_identify;
@@ -798,29 +808,15 @@ static void test_detect_through_lens_wide_angle(void **state)
 {
     (void)state;
     scene_t s;
-    memset(&s, 0, sizeof s);
-    rigcal_target_error_t err;
-    assert_int_equal(rigcal_target_from_spec(&s.target, &err, "agrid:7x5:40:14"),
-                     RIGCAL_STATUS_OK);
-    rigcal_target_info_t info;
-    rigcal_target_get_info(&info, s.target);
-    assert_int_equal(
-        rigcal_camera_init(&s.camera, RIGCAL_MODEL_BROWN5, 640, 480, 320, 320, 320.9, 241.5),
-        RIGCAL_STATUS_OK);
-    s.camera.dist[0] = -0.35;
-    s.camera.dist[1] = 0.13;
-    make_pose(s.rt, &info, 50 * M_PI / 180, 0.0, 0.2, 0.08, -0.05, 380);
-    assert_int_equal(rigcal_image_alloc(&s.image, 640, 480, RIGCAL_IMAGE_GREY8), RIGCAL_STATUS_OK);
     rigcal_render_params_t rp;
     rigcal_render_params_init(&rp);
     rp.blur = 0.8;
     rp.noise = 2;
     rp.seed = 7;
-    assert_int_equal(rigcal_render(&s.image, &rp, &s.camera, s.rt, s.target), RIGCAL_STATUS_OK);
-    assert_int_equal(rigcal_render_truth(s.truth, 64, &s.n, &s.camera, s.rt, s.target),
-                     RIGCAL_STATUS_OK);
-    for (size_t k = 0; k < s.n; k++)
-        assert_int_equal(s.truth[k].visibility, RIGCAL_RENDER_VISIBLE);
+    const double k[2] = {-0.35, 0.13}, pose[6] = {50 * M_PI / 180, 0.0, 0.2, 0.08, -0.05, 380};
+    scene_render_lens(&s, "agrid:7x5:40:14", 640, 480, 320, 320.9, 241.5, k, pose, &rp);
+    for (size_t q = 0; q < s.n; q++)
+        assert_int_equal(s.truth[q].visibility, RIGCAL_RENDER_VISIBLE);
     rigcal_detector_t *det;
     assert_int_equal(rigcal_detector_create(&det, s.target, NULL), RIGCAL_STATUS_OK);
     rigcal_camera_t cams[4] = {s.camera, s.camera, s.camera, s.camera};
@@ -841,7 +837,8 @@ static void test_detect_through_lens_wide_angle(void **state)
         for (size_t j = 0; j < res.n_points; j++) {
             const rigcal_render_truth_point_t *t = truth_of(&s, pts[j].id);
             assert_non_null(t);
-            const double e = hypot(pts[j].centre[0] - t->centre[0], pts[j].centre[1] - t->centre[1]);
+            const double e =
+                hypot(pts[j].centre[0] - t->centre[0], pts[j].centre[1] - t->centre[1]);
             assert_true(e < (c == 0 ? 0.1 : 0.5 * pts[j].axes[1]));
         }
     }
