@@ -69,7 +69,10 @@ struct rigcal_detector {
     rigcal_blob_t *blobs;
     size_t blobs_cap;
     size_t n_blobs;
-    int32_t *blob_comp; /* component of each blob */
+    rigcal_blob_t *ublobs; /* the blobs in the camera's undistorted pinhole image */
+    size_t ublobs_cap;
+    double *lens_scratch; /* 10 per circle: detect_lens_labels_ok */
+    int32_t *blob_comp;   /* component of each blob */
     size_t blob_comp_cap;
     double edges[2 * MAX_EDGE_POINTS];
     double edge_w[MAX_EDGE_POINTS]; /* each edge point's relative precision */
@@ -179,8 +182,10 @@ rigcal_status_t rigcal_detector_create(rigcal_detector_t **out, const rigcal_tar
     d->ncentres = malloc(2 * n_circles * sizeof *d->ncentres);
     d->targets = malloc(2 * n_circles * sizeof *d->targets);
     d->conics = malloc(6 * n_circles * sizeof *d->conics);
+    d->lens_scratch = malloc(10 * n_circles * sizeof *d->lens_scratch);
     if (!d->blob_of_circle || !d->which || !d->centres || !d->ncentres || !d->targets ||
-        !d->conics || rigcal_identify_workspace_create(&d->identify_ws) != RIGCAL_STATUS_OK) {
+        !d->conics || !d->lens_scratch ||
+        rigcal_identify_workspace_create(&d->identify_ws) != RIGCAL_STATUS_OK) {
         rigcal_detector_destroy(d);
         return RIGCAL_STATUS_NOMEM;
     }
@@ -209,6 +214,8 @@ void rigcal_detector_destroy(rigcal_detector_t *d)
     free(d->bg_sums);
     free(d->comps);
     free(d->blobs);
+    free(d->ublobs);
+    free(d->lens_scratch);
     free(d->blob_comp);
     free(d->blob_of_circle);
     free(d->which);
@@ -946,6 +953,21 @@ static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, const rigcal_
            fit_boundary_once(d, blob, im, centre, axes, angle, dark_inside, r_rel, 0);
 }
 
+/* Whether a ring blob's hole, whose edges could not be fitted, has the outline's shape: the
+ * moment ellipse (semi-axes `haxes`, angle `hangle`) of the hole's pixels (already checked
+ * concentric) with the fitted outline's axis ratio within 0.1 and, unless both are near circles,
+ * its direction within 0.2 rad: a concentric circle's image under perspective has nearly the
+ * outline's shape, unlike glare or a print flaw. */
+static int hole_like_outline(const double haxes[2], double hangle, const rigcal_blob_t *b)
+{
+    if (!(haxes[1] > 0) || !(b->axes[0] > 0))
+        return 0;
+    const double rh = haxes[1] / haxes[0], ro = b->axes[1] / b->axes[0];
+    double da = fmod(fabs(hangle - b->angle), M_PI);
+    da = fmin(da, M_PI - da);
+    return fabs(rh - ro) < 0.1 && (fmax(rh, ro) > 0.85 || da < 0.2);
+}
+
 typedef struct {
     size_t rejected_size, rejected_fill, border, rejected_fit, rings;
 } filter_counts_t;
@@ -1019,6 +1041,13 @@ static rigcal_status_t make_blobs(rigcal_detector_t *d, const rigcal_image_t *im
                         sqrt(inner.axes[0] * inner.axes[1] / (b->axes[0] * b->axes[1]));
                     fc->rings++;
                 }
+            } else if (hole_like_outline(haxes, hangle, b)) {
+                /* A steeply seen ring's hole is a few pixels across: its rays along the minor
+                 * axis reach the outline's edge and find none, or the hole is too thin to cast
+                 * from. Its pixels still say ring, and the inner ratio from their moments. */
+                b->ring = 1;
+                b->inner_ratio = sqrt(haxes[0] * haxes[1] / (b->axes[0] * b->axes[1]));
+                fc->rings++;
             }
         }
         d->blob_comp[d->n_blobs] = (int32_t)k;
@@ -1066,6 +1095,49 @@ static rigcal_status_t normalised_conic(rigcal_detector_t *d, double conic[6], d
     centre[0] = nb.ellipse[0];
     centre[1] = nb.ellipse[1];
     return RIGCAL_STATUS_OK;
+}
+
+/* Stage 6 with a camera: the blobs identified in the lens's undistorted pinhole image, the
+ * labels checked there (detect_lens_labels_ok); when they fail the check, or nothing is
+ * identified, the blobs are identified in the image as without a camera. */
+static rigcal_status_t identify_through_lens(rigcal_detector_t *d, rigcal_identify_result_t *ir,
+                                             const rigcal_camera_t *camera)
+{
+    const rigcal_detect_params_t *p = &d->params;
+    size_t n_circles = 0;
+    const rigcal_circle_t *circles = rigcal_target_circles(d->target, &n_circles);
+    if (!RESERVE(d, ublobs, ublobs_cap, d->n_blobs))
+        return RIGCAL_STATUS_NOMEM;
+    size_t n_failed = 0;
+    rigcal_status_t st = rigcal_blobs_undistort(d->ublobs, &n_failed, d->blobs, d->n_blobs, camera);
+    if (st == RIGCAL_STATUS_OK)
+        st = rigcal_identify_ws(d->identify_ws, d->blob_of_circle, n_circles, ir, d->ublobs,
+                                d->n_blobs, d->target, &p->identify);
+    if (st != RIGCAL_STATUS_OK && st != RIGCAL_STATUS_NOTFOUND)
+        return st;
+    char why[120];
+    double worst = 0;
+    if (st == RIGCAL_STATUS_OK && detect_lens_labels_ok(&worst, d->ublobs, d->blob_of_circle,
+                                                        circles, n_circles, d->lens_scratch))
+        return RIGCAL_STATUS_OK;
+    if (st == RIGCAL_STATUS_OK)
+        snprintf(why, sizeof why,
+                 "through the lens: %zu labels off one homography (up to %.1fx the tolerance: "
+                 "the lens does not fit)",
+                 ir->n_identified, fmin(worst, 1e6));
+    else
+        snprintf(why, sizeof why, "through the lens: %.100s", ir->reason);
+    rigcal_log(&p->log, RIGCAL_LOG_DEBUG,
+               "detect: %s (%zu blobs not undistorted); identifying in the image", why, n_failed);
+    /* As without a camera; the labels through the lens are dropped. */
+    memset(ir, 0, sizeof *ir);
+    for (size_t k = 0; k < n_circles; k++)
+        d->blob_of_circle[k] = -1;
+    st = rigcal_identify_ws(d->identify_ws, d->blob_of_circle, n_circles, ir, d->blobs,
+                            d->n_blobs, d->target, &p->identify);
+    if ((st == RIGCAL_STATUS_OK && !ir->complete) || st == RIGCAL_STATUS_NOTFOUND)
+        append_reason(ir->reason, sizeof ir->reason, why);
+    return st;
 }
 
 rigcal_status_t rigcal_detect(rigcal_detect_point_t *points, size_t capacity,
@@ -1136,10 +1208,14 @@ rigcal_status_t rigcal_detect(rigcal_detect_point_t *points, size_t capacity,
     if (d->n_blobs == 0) {
         snprintf(result->reason, sizeof result->reason, "no circle-like blobs in the image");
     } else {
-        st = p->identify_fn ? p->identify_fn(p->identify_user, d->blob_of_circle, n_circles, &ir,
-                                             d->blobs, d->n_blobs, d->target, &p->identify)
-                            : rigcal_identify_ws(d->identify_ws, d->blob_of_circle, n_circles, &ir,
-                                                 d->blobs, d->n_blobs, d->target, &p->identify);
+        if (p->identify_fn)
+            st = p->identify_fn(p->identify_user, d->blob_of_circle, n_circles, &ir, d->blobs,
+                                d->n_blobs, d->target, &p->identify);
+        else if (camera)
+            st = identify_through_lens(d, &ir, camera);
+        else
+            st = rigcal_identify_ws(d->identify_ws, d->blob_of_circle, n_circles, &ir, d->blobs,
+                                    d->n_blobs, d->target, &p->identify);
         if (st != RIGCAL_STATUS_OK && st != RIGCAL_STATUS_NOTFOUND) {
             rigcal_log(&p->log, RIGCAL_LOG_ERROR, "detect: identification failed: %s",
                        rigcal_strerror(st));
