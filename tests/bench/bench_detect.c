@@ -164,6 +164,122 @@ static void errs_print(const char *label, const errs_t *e)
     free(d);
 }
 
+/* ---- The worst points (--worst N): every parameter of the circle and its frame, and the error
+ * over the noise bound of a blurred edge, to tell a noise tail (ratio ~3-4) from a systematic
+ * miss. The bound: a straight edge ink + C Phi(d / s) under white noise sigma_n gives the centre
+ * a Fisher information C^2 P / (4 sqrt(pi) s sigma_n^2) per axis over an outline of perimeter P
+ * (cos^2 of the normal's angle averages 1/2), so the 2-D RMS bound is sqrt(2 / that); s is the
+ * blur sigma with the pixel's box, sqrt(blur^2 + 1/12). -------------------------------------- */
+typedef struct {
+    double err, dx, dy, crb;
+    double edx, edy; /* the fitted ellipse's centre less the truth's */
+    double ta, tb;   /* the true semi-axes (pinhole part of the camera) */
+    int set, frame, id;
+    double u, v, a, b, tilt, blur, noise, vign, grad, contrast, residual, gap;
+    int n_edges;
+} worst_t;
+
+#define MAX_WORST 200
+static worst_t worst[MAX_WORST];
+static int n_worst, want_worst;
+/* --noise-scale: the rendered noise times this (0: the systematic error alone). */
+static double noise_scale = 1.0;
+/* --frame: only this frame of each set is rendered and measured (-1: all). */
+static int only_frame = -1;
+
+/* Semi-axes (major first) of the ellipse that circle (x, y, r) of the target plane projects to
+ * under the pinhole part of `cam` from pose `rt`: the conic H^-T C H^-1, H = K [r1 r2 t]. */
+static void true_axes(double axes[2], const rigcal_camera_t *cam, const double rt[6], double x,
+                      double y, double r)
+{
+    double rm[9];
+    rigcal_rotation_from_rvec(rm, NULL, rt);
+    const double k[9] = {cam->fx, 0, cam->cx, 0, cam->fy, cam->cy, 0, 0, 1};
+    const double m[9] = {rm[0], rm[1], rt[3], rm[3], rm[4], rt[4], rm[6], rm[7], rt[5]};
+    double h[9], hi[9];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            h[3 * i + j] = 0;
+            for (int q = 0; q < 3; q++)
+                h[3 * i + j] += k[3 * i + q] * m[3 * q + j];
+        }
+    const double det = h[0] * (h[4] * h[8] - h[5] * h[7]) - h[1] * (h[3] * h[8] - h[5] * h[6]) +
+                       h[2] * (h[3] * h[7] - h[4] * h[6]);
+    hi[0] = (h[4] * h[8] - h[5] * h[7]) / det;
+    hi[1] = (h[2] * h[7] - h[1] * h[8]) / det;
+    hi[2] = (h[1] * h[5] - h[2] * h[4]) / det;
+    hi[3] = (h[5] * h[6] - h[3] * h[8]) / det;
+    hi[4] = (h[0] * h[8] - h[2] * h[6]) / det;
+    hi[5] = (h[2] * h[3] - h[0] * h[5]) / det;
+    hi[6] = (h[3] * h[7] - h[4] * h[6]) / det;
+    hi[7] = (h[1] * h[6] - h[0] * h[7]) / det;
+    hi[8] = (h[0] * h[4] - h[1] * h[3]) / det;
+    const double c[9] = {1, 0, -x, 0, 1, -y, -x, -y, x * x + y * y - r * r};
+    double t[9], q[9];
+    for (int i = 0; i < 3; i++) /* t = C Hi */
+        for (int j = 0; j < 3; j++) {
+            t[3 * i + j] = 0;
+            for (int l = 0; l < 3; l++)
+                t[3 * i + j] += c[3 * i + l] * hi[3 * l + j];
+        }
+    for (int i = 0; i < 3; i++) /* q = Hi^T t */
+        for (int j = 0; j < 3; j++) {
+            q[3 * i + j] = 0;
+            for (int l = 0; l < 3; l++)
+                q[3 * i + j] += hi[3 * l + i] * t[3 * l + j];
+        }
+    /* Centre form: the 2x2 block A, centre u0 = -A^-1 b, value f0 = c - b . A^-1 b. */
+    const double a11 = q[0], a12 = q[1], a22 = q[4], b1 = q[2], b2 = q[5];
+    const double da = a11 * a22 - a12 * a12;
+    const double u0 = -(a22 * b1 - a12 * b2) / da, v0 = -(a11 * b2 - a12 * b1) / da;
+    const double f0 = q[8] + b1 * u0 + b2 * v0;
+    const double tr = a11 + a22, root = sqrt((a11 - a22) * (a11 - a22) + 4 * a12 * a12);
+    const double l1 = 0.5 * (tr - root), l2 = 0.5 * (tr + root);
+    axes[0] = sqrt(-f0 / l1);
+    axes[1] = sqrt(-f0 / l2);
+    if (axes[1] > axes[0]) {
+        const double tmp = axes[0];
+        axes[0] = axes[1];
+        axes[1] = tmp;
+    }
+}
+
+static void worst_add(const worst_t *w)
+{
+    if (want_worst <= 0)
+        return;
+    int k = n_worst < want_worst ? n_worst++ : want_worst - 1;
+    if (k == want_worst - 1 && n_worst == want_worst && worst[k].err >= w->err)
+        return;
+    worst[k] = *w;
+    while (k > 0 && worst[k - 1].err < worst[k].err) {
+        const worst_t t = worst[k - 1];
+        worst[k - 1] = worst[k];
+        worst[k] = t;
+        k--;
+    }
+}
+
+static void worst_print(const char *const *set_names)
+{
+    if (want_worst <= 0)
+        return;
+    printf("\n== the %d worst centres: error (dx, dy), error over the noise bound; set frame id; "
+           "image position; semi-axes; tilt; blur, noise, vignetting, gradient; blob contrast, "
+           "fit residual, edge points; gap to the nearest other outline (px); the fitted "
+           "ellipse's centre less the true ellipse's\n",
+           n_worst);
+    for (int i = 0; i < n_worst; i++) {
+        const worst_t *w = &worst[i];
+        printf("  %.4f (%+.4f,%+.4f) x%4.1f  %-26s fr %3d id %3d  (%6.1f,%6.1f)  a %5.2f b %5.2f  "
+               "tilt %4.1f  blur %.2f noise %.2f vign %.2f grad %+.2f  C %5.1f res %.3f n %3d "
+               "gap %5.1f  ell (%+.4f,%+.4f) true a %.2f b %.2f\n",
+               w->err, w->dx, w->dy, w->err / w->crb, set_names[w->set], w->frame, w->id, w->u, w->v,
+               w->a, w->b, w->tilt, w->blur, w->noise, w->vign, w->grad, w->contrast, w->residual,
+               w->n_edges, w->gap, w->edx, w->edy, w->ta, w->tb);
+    }
+}
+
 /* ---- Truth matcher (only with --truth-match): identification by the renderer's truth, to
  * measure the centre accuracy apart from identification. -------------------------------------- */
 typedef struct {
@@ -225,8 +341,11 @@ typedef struct {
 static const double tilt_edges[5] = {0, 20, 40, 55, 70.0001};
 static const double size_edges[5] = {0, 10, 20, 40, 1e9};
 
-static int run_set(const set_t *s, int truth_match, acc_t *acc)
+static int run_set(const set_t *s, int set_index, int truth_match, acc_t *acc)
 {
+    /* Each set its own random sequence: a set's scenes do not depend on which sets ran before
+     * (--set), and with --frame the skipped frames draw the same numbers. */
+    rng_state = 0x1234567 + 0x9e3779b97f4a7c15ull * ((uint64_t)set_index << 32);
     rigcal_target_t *target = NULL;
     rigcal_target_error_t terr;
     if (rigcal_target_from_spec(&target, &terr, s->target_spec) != RIGCAL_STATUS_OK) {
@@ -291,11 +410,13 @@ static int run_set(const set_t *s, int truth_match, acc_t *acc)
         rigcal_render_params_t rp;
         rigcal_render_params_init(&rp);
         rp.blur = uniform(0.5, 1.5);
-        rp.noise = uniform(1, 3);
+        rp.noise = uniform(1, 3) * noise_scale;
         rp.seed = (uint64_t)fr + 1;
         rp.vignetting = uniform(0, 0.3);
         rp.gradient = uniform(-0.3, 0.3);
         rp.gradient_angle = uniform(0, 2 * M_PI);
+        if (only_frame >= 0 && fr != only_frame)
+            continue;
         if (rigcal_render(&img, &rp, &cam, rt, target) != RIGCAL_STATUS_OK)
             continue;
         rigcal_detect_result_t res;
@@ -326,6 +447,53 @@ static int run_set(const set_t *s, int truth_match, acc_t *acc)
             }
             acc->found_points++;
             errs_add(&acc->centre, dx, dy);
+            if (want_worst > 0) {
+                size_t nb = 0;
+                const rigcal_blob_t *blobs = rigcal_detector_blobs(det, &nb);
+                const rigcal_blob_t *bl = p->blob >= 0 && (size_t)p->blob < nb ? &blobs[p->blob]
+                                                                                : NULL;
+                /* Nearest other outline: centre distance less both major semi-axes (a lower
+                 * bound on the gap between the outlines). */
+                double gap = 1e9;
+                for (size_t q = 0; q < res.n_points; q++)
+                    if (q != j)
+                        gap = fmin(gap, hypot(pts[q].ellipse[0] - p->ellipse[0],
+                                              pts[q].ellipse[1] - p->ellipse[1]) -
+                                            p->axes[0] - pts[q].axes[0]);
+                const double a = p->axes[0], b = p->axes[1];
+                const double perim = M_PI * (3 * (a + b) - sqrt((3 * a + b) * (a + 3 * b)));
+                const double sb = sqrt(rp.blur * rp.blur + 1.0 / 12);
+                const double c = bl ? fabs(bl->contrast) : 190;
+                worst_t w = {hypot(dx, dy),
+                                   dx,
+                                   dy,
+                                   sqrt(8 * sqrt(M_PI) * sb * rp.noise * rp.noise / (c * c * perim)),
+                                   p->ellipse[0] - t->ellipse[0],
+                                   p->ellipse[1] - t->ellipse[1],
+                                   0,
+                                   0,
+                                   set_index,
+                                   fr,
+                                   p->id,
+                                   t->centre[0],
+                                   t->centre[1],
+                                   a,
+                                   b,
+                                   tilt_deg,
+                                   rp.blur,
+                                   rp.noise,
+                                   rp.vignetting,
+                                   rp.gradient,
+                                   c,
+                                   p->residual_px,
+                                   gap,
+                                   bl ? bl->n_edges : 0};
+                double ta[2];
+                true_axes(ta, &cam, rt, t->target[0], t->target[1], t->radius);
+                w.ta = ta[0];
+                w.tb = ta[1];
+                worst_add(&w);
+            }
             const double ex = p->ellipse[0] - t->centre[0], ey = p->ellipse[1] - t->centre[1];
             errs_add(&acc->ellipse, ex, ey);
             const double r = sqrt(p->axes[0] * p->axes[1]);
@@ -519,7 +687,8 @@ static int run_timing(const char *label, const char *spec, int32_t w, int32_t h,
 
 int main(int argc, char **argv)
 {
-    int truth_match = 0, quick = 0, timing_only = 0;
+    int truth_match = 0, quick = 0, timing_only = 0, no_timing = 0;
+    const char *only = NULL;
     for (int i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "--truth-match"))
             truth_match = 1;
@@ -527,12 +696,34 @@ int main(int argc, char **argv)
             quick = 1;
         else if (!strcmp(argv[i], "--timing"))
             timing_only = 1;
+        else if (!strcmp(argv[i], "--no-timing"))
+            no_timing = 1;
+        else if (!strcmp(argv[i], "--worst") && i + 1 < argc &&
+                 (want_worst = atoi(argv[++i])) > 0 && want_worst <= MAX_WORST)
+            continue;
+        else if (!strcmp(argv[i], "--frame") && i + 1 < argc)
+            only_frame = atoi(argv[++i]);
+        else if (!strcmp(argv[i], "--noise-scale") && i + 1 < argc)
+            noise_scale = atof(argv[++i]);
+        else if (!strcmp(argv[i], "--set") && i + 1 < argc)
+            only = argv[++i];
         else {
-            fprintf(stderr, "usage: bench_detect [--quick] [--timing] [--truth-match]\n"
-                            "  --quick        few frames per set (smoke run)\n"
-                            "  --timing       the timing sets only\n"
-                            "  --truth-match  identify blobs by the renderer's truth instead of\n"
-                            "                 rigcal_identify (centre accuracy alone)\n");
+            fprintf(stderr,
+                    "usage: bench_detect [--quick] [--timing | --no-timing] [--truth-match]\n"
+                    "                    [--worst N] [--set NAME]\n"
+                    "  --quick        few frames per set (smoke run)\n"
+                    "  --timing       the timing sets only\n"
+                    "  --no-timing    the accuracy sets only\n"
+                    "  --truth-match  identify blobs by the renderer's truth instead of\n"
+                    "                 rigcal_identify (centre accuracy alone)\n"
+                    "  --worst N      list the N (<= %d) worst centres over all sets run, with\n"
+                    "                 their circle's and frame's parameters\n"
+                    "  --set NAME     only the accuracy sets whose name contains NAME\n"
+                    "  --frame N      only frame N of each set (the same scene as in a full run)\n"
+                    "  --noise-scale X  the sets' noise times X (0: systematic errors alone;\n"
+                    "                 the poses and other parameters stay the same)\n"
+                    "  BENCH_FRAMES=N in the environment: frames per set (default 100)\n",
+                    MAX_WORST);
             return 2;
         }
     }
@@ -552,15 +743,23 @@ int main(int argc, char **argv)
     printf("bench_detect: %s identification, %d frames per set\n",
            truth_match ? "truth-matched" : "rigcal_identify", nf);
     int rc = 0;
+    const char *set_names[sizeof sets / sizeof sets[0]];
+    for (size_t i = 0; i < sizeof sets / sizeof sets[0]; i++)
+        set_names[i] = sets[i].name;
     for (size_t i = 0; !timing_only && i < sizeof sets / sizeof sets[0]; i++) {
         acc_t a;
-        if (run_set(&sets[i], truth_match, &a) != 0) {
+        if (only && !strstr(sets[i].name, only))
+            continue;
+        if (run_set(&sets[i], (int)i, truth_match, &a) != 0) {
             rc = 1;
             continue;
         }
         print_set(&sets[i], &a);
         free_acc(&a);
     }
+    worst_print(set_names);
+    if (no_timing)
+        return rc;
     printf("\n== timing, single thread, thread CPU time per rigcal_detect call (blur 1, noise 2, "
            "vignetting 0.2; 5 poses tilt 10-58 deg; stage figures are the library's wall-clock "
            "stats)\n");
