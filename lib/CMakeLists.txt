@@ -10,6 +10,7 @@ add_library(rigcal
   src/identify_geom.c
   src/detect.c
   src/detect_edge.c
+  src/detect_area.c
   src/detect_conic.cpp
   src/fsyaml.c
   src/camfile.c

@@ -71,6 +71,11 @@ struct rigcal_detector {
     size_t n_blobs;
     int32_t *blob_comp; /* component of each blob */
     size_t blob_comp_cap;
+    double *blob_levels; /* per blob: plate grey level at its centre, edge blur sigma */
+    size_t blob_levels_cap;
+    uint8_t *blob_area; /* per blob: ellipse refined by the intensity model */
+    size_t blob_area_cap;
+    uint8_t area_mask[AREA_MASK_MAX]; /* detect_fit_area's workspace */
     double edges[2 * MAX_EDGE_POINTS];
     double edge_w[MAX_EDGE_POINTS]; /* each edge point's relative precision */
     float profiles[MAX_EDGE_POINTS * EDGE_MAX_SAMPLES];
@@ -210,6 +215,8 @@ void rigcal_detector_destroy(rigcal_detector_t *d)
     free(d->comps);
     free(d->blobs);
     free(d->blob_comp);
+    free(d->blob_levels);
+    free(d->blob_area);
     free(d->blob_of_circle);
     free(d->which);
     free(d->centres);
@@ -874,9 +881,9 @@ static void moment_ellipse(double axes[2], double *angle, const double m[3])
 /* Edges + conic fit of one ellipse-like boundary; 1 if it is a good ellipse. The residual limit
  * relative to size uses `r_rel` px (0: the fitted ellipse's own radius; a ring's hole passes its
  * outline's, as the print's texture is that of the whole disc). */
-static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, const rigcal_image_t *im,
-                        const double centre[2], const double axes[2], double angle,
-                        int32_t dark_inside, double r_rel)
+static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, double levels[2],
+                        const rigcal_image_t *im, const double centre[2], const double axes[2],
+                        double angle, int32_t dark_inside, double r_rel)
 {
     size_t n = 0;
     double contrast = 0;
@@ -884,7 +891,7 @@ static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, const rigcal_
      * (detect_edges_impl), so the rays need only cross the outline near-normally; a second cast
      * from a first fit moves the centres by under 0.002 px RMS on rendered frames. */
     if (detect_edges_impl(d->edges, MAX_EDGE_POINTS, &n, &contrast, d->profiles, im, centre, axes,
-                          angle, dark_inside, 0, 1, d->edge_w) != RIGCAL_STATUS_OK ||
+                          angle, dark_inside, 0, 1, d->edge_w, levels) != RIGCAL_STATUS_OK ||
         n < 6 || detect_fit_conic_weighted(blob, d->edges, d->edge_w, n) != RIGCAL_STATUS_OK)
         return 0;
     blob->contrast = dark_inside ? contrast : -contrast;
@@ -947,11 +954,14 @@ static rigcal_status_t make_blobs(rigcal_detector_t *d, const rigcal_image_t *im
         if (d->n_blobs >= (size_t)p->max_blobs)
             break;
         if (!RESERVE(d, blobs, blobs_cap, d->n_blobs + 1) ||
-            !RESERVE(d, blob_comp, blob_comp_cap, d->n_blobs + 1))
+            !RESERVE(d, blob_comp, blob_comp_cap, d->n_blobs + 1) ||
+            !RESERVE(d, blob_levels, blob_levels_cap, 2 * (d->n_blobs + 1)) ||
+            !RESERVE(d, blob_area, blob_area_cap, d->n_blobs + 1))
             return RIGCAL_STATUS_NOMEM;
         rigcal_blob_t *b = &d->blobs[d->n_blobs];
         memset(b, 0, sizeof *b);
-        if (!fit_boundary(d, b, im, c->centroid, axes, angle, !d->light, 0)) {
+        if (!fit_boundary(d, b, d->blob_levels + 2 * d->n_blobs, im, c->centroid, axes, angle,
+                          !d->light, 0)) {
             fc->rejected_fit++;
             continue;
         }
@@ -962,8 +972,9 @@ static rigcal_status_t make_blobs(rigcal_detector_t *d, const rigcal_image_t *im
             moment_ellipse(haxes, &hangle, c->hole_moments);
             rigcal_blob_t inner;
             memset(&inner, 0, sizeof inner);
-            if (haxes[1] >= 2 && fit_boundary(d, &inner, im, c->hole_centroid, haxes, hangle,
-                                              d->light, sqrt(b->axes[0] * b->axes[1]))) {
+            double ilevels[2];
+            if (haxes[1] >= 2 && fit_boundary(d, &inner, ilevels, im, c->hole_centroid, haxes,
+                                              hangle, d->light, sqrt(b->axes[0] * b->axes[1]))) {
                 const double dc =
                     hypot(inner.ellipse[0] - b->ellipse[0], inner.ellipse[1] - b->ellipse[1]);
                 if (dc < 0.1 * b->axes[1] + 0.5) {
@@ -975,6 +986,7 @@ static rigcal_status_t make_blobs(rigcal_detector_t *d, const rigcal_image_t *im
             }
         }
         d->blob_comp[d->n_blobs] = (int32_t)k;
+        d->blob_area[d->n_blobs] = 0;
         d->n_blobs++;
     }
     *edges_ms = now_ms() - t0;
@@ -991,17 +1003,67 @@ static void append_reason(char *buf, size_t cap, const char *text)
     snprintf(buf + len, cap - len, "%s%s", len ? "; " : "", text);
 }
 
+/* Blobs whose minor semi-axis is below this many edge blur sigmas (and mean radius below
+ * AREA_MAX_RADIUS px) get their ellipse refined by the intensity model: there the strips along
+ * the rays hold the fewest pixels and the opposite edges' blur overlaps. The model costs about
+ * 0.25 ms per blob, so wider blobs keep the edge fit. */
+#define AREA_MAX_MINOR_SIGMAS 3.0
+#define AREA_MAX_RADIUS 16.0
+
+/* The ellipse of blob `bi` refined by the blurred-ellipse intensity model (detect_fit_area); the
+ * edge fit stands if that fails. On rendered frames with no noise, the model's fit over the whole
+ * pixel neighbourhood removes most of the strips' systematic error on small and narrow blobs
+ * (r < 10 px: p99 0.026 -> 0.012 px), whose rays see only a pixel or two of edge each. */
+static rigcal_status_t refine_blob(rigcal_detector_t *d, const rigcal_image_t *im, size_t bi)
+{
+    rigcal_blob_t *b = &d->blobs[bi];
+    const double *lv = d->blob_levels + 2 * bi;
+    if (b->ring || !(lv[1] > 0) || b->axes[1] > AREA_MAX_MINOR_SIGMAS * lv[1] ||
+        sqrt(b->axes[0] * b->axes[1]) > AREA_MAX_RADIUS)
+        return RIGCAL_STATUS_OK;
+    area_fit_t af;
+    if (detect_fit_area(&af, d->area_mask, sizeof d->area_mask, im, b->ellipse, b->axes, b->angle,
+                        lv[0], b->contrast, lv[1]) != RIGCAL_STATUS_OK)
+        return RIGCAL_STATUS_OK;
+    /* A fit that wandered off (another blob's pixels, a failed seed): the edge fit stands. */
+    if (hypot(af.centre[0] - b->ellipse[0], af.centre[1] - b->ellipse[1]) > 0.1 * b->axes[1] + 0.5 ||
+        fabs(af.axes[0] / b->axes[0] - 1) > 0.2 || fabs(af.axes[1] / b->axes[1] - 1) > 0.2)
+        return RIGCAL_STATUS_OK;
+    b->ellipse[0] = af.centre[0];
+    b->ellipse[1] = af.centre[1];
+    b->axes[0] = af.axes[0];
+    b->axes[1] = af.axes[1];
+    b->angle = af.angle;
+    memcpy(b->cov, af.cov, sizeof b->cov);
+    detect_conic_of_ellipse(b->conic, b->ellipse, b->axes, b->angle);
+    d->blob_area[bi] = 1;
+    return RIGCAL_STATUS_OK;
+}
+
 /* Conic of a blob refitted in undistorted normalised coordinates (edges unprojected). */
 static rigcal_status_t normalised_conic(rigcal_detector_t *d, double conic[6], double centre[2],
                                         const rigcal_image_t *im, const rigcal_blob_t *b,
                                         const rigcal_camera_t *cam)
 {
     size_t n = 0;
-    rigcal_status_t st =
-        detect_edges_impl(d->edges, MAX_EDGE_POINTS, &n, NULL, d->profiles, im, b->ellipse, b->axes,
-                          b->angle, !d->light, 0, 1, d->edge_w);
-    if (st != RIGCAL_STATUS_OK)
-        return st;
+    rigcal_status_t st = RIGCAL_STATUS_OK;
+    if (d->blob_area[b - d->blobs]) {
+        /* The intensity model's ellipse: points along it (no edges to re-measure). */
+        n = 64;
+        const double cs = cos(b->angle), sn = sin(b->angle);
+        for (size_t i = 0; i < n; i++) {
+            const double t = 2 * M_PI * (double)i / (double)n;
+            const double ex = b->axes[0] * cos(t), ey = b->axes[1] * sin(t);
+            d->edges[2 * i] = b->ellipse[0] + cs * ex - sn * ey;
+            d->edges[2 * i + 1] = b->ellipse[1] + sn * ex + cs * ey;
+            d->edge_w[i] = 1;
+        }
+    } else {
+        st = detect_edges_impl(d->edges, MAX_EDGE_POINTS, &n, NULL, d->profiles, im, b->ellipse,
+                               b->axes, b->angle, !d->light, 0, 1, d->edge_w, NULL);
+        if (st != RIGCAL_STATUS_OK)
+            return st;
+    }
     for (size_t i = 0; i < n; i++) {
         double xn[2];
         st = rigcal_camera_unproject(xn, NULL, cam, d->edges + 2 * i);
@@ -1109,6 +1171,12 @@ rigcal_status_t rigcal_detect(rigcal_detect_point_t *points, size_t capacity,
     S->identify_ms = t4 - t3;
 
     /* Identified circles in target order; validate the identifier's indices. */
+    for (size_t k = 0; k < n_circles; k++) {
+        const int32_t bi = d->blob_of_circle[k];
+        if (bi >= 0 && (size_t)bi < d->n_blobs && !d->blob_area[bi] &&
+            (st = refine_blob(d, image, (size_t)bi)) != RIGCAL_STATUS_OK)
+            return st;
+    }
     size_t m = 0;
     for (size_t k = 0; k < n_circles; k++) {
         const int32_t bi = d->blob_of_circle[k];

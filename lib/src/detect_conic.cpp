@@ -503,6 +503,12 @@ extern "C" rigcal_status_t detect_fit_direct(double centre[2], double axes[2], d
     }
 }
 
+extern "C" void detect_conic_of_ellipse(double conic[6], const double centre[2],
+                                        const double axes[2], double angle)
+{
+    conic_from_ellipse(conic, Ellipse{centre[0], centre[1], axes[0], axes[1], angle});
+}
+
 extern "C" rigcal_status_t rigcal_detect_fit_conic(rigcal_blob_t *blob, const double *points_xy,
                                                    size_t n)
 {

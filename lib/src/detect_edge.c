@@ -276,7 +276,7 @@ rigcal_status_t rigcal_detect_edges(double *points_xy, size_t capacity, size_t *
     if (!ws)
         return RIGCAL_STATUS_NOMEM;
     rigcal_status_t st = detect_edges_impl(points_xy, capacity, count, contrast, ws, image, centre,
-                                           axes, angle, dark_inside, search_px, 1, NULL);
+                                           axes, angle, dark_inside, search_px, 1, NULL, NULL);
     free(ws);
     return st;
 }
@@ -294,7 +294,7 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
                                   double *contrast, float *ws, const rigcal_image_t *image,
                                   const double centre[2], const double axes[2], double angle,
                                   int32_t dark_inside, double search_px, int32_t refine,
-                                  double *weights)
+                                  double *weights, double levels_out[2])
 {
     const double a = axes[0], b = axes[1];
     const double cphi = cos(angle), sphi = sin(angle);
@@ -437,6 +437,10 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
      * its strip's weighted mean of d - z / k. */
     const double kz = k_den > 0 ? k_num / k_den : 0;
     const int use_fit = refine && kz > 0 && isfinite(kz);
+    if (levels_out) {
+        levels_out[0] = sign * cp[0];
+        levels_out[1] = use_fit ? 1 / kz : 0;
+    }
     /* Blur moves an edge under an illumination gradient: the image is G * (L R) = L (G * R) +
      * sigma^2 grad L . grad (G * R) for reflectance R, illumination L linear across the blob and
      * a Gaussian G of variance sigma^2 (by G'(t) = -t G(t) / sigma^2), so the levels normalised

@@ -24,7 +24,7 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
                                   double *contrast, float *ws, const rigcal_image_t *image,
                                   const double centre[2], const double axes[2], double angle,
                                   int32_t dark_inside, double search_px, int32_t refine,
-                                  double *weights);
+                                  double *weights, double levels_out[2]);
 
 /* rigcal_detect_fit_conic with a weight per point (`weights`: n positive values, e.g. the inverse
  * variances of the points up to a common factor, mean 1; NULL: all 1) in the geometric refinement:
@@ -36,6 +36,34 @@ rigcal_status_t detect_fit_conic_weighted(rigcal_blob_t *blob, const double *poi
  * DEGENERATE when the points do not determine an ellipse. */
 rigcal_status_t detect_fit_direct(double centre[2], double axes[2], double *angle,
                                   const double *points_xy, size_t n);
+
+/* Unit-norm conic (a b c d e f, negative inside) of the ellipse with centre, semi-axes, angle. */
+void detect_conic_of_ellipse(double conic[6], const double centre[2], const double axes[2],
+                             double angle);
+
+typedef struct {
+    double centre[2], axes[2], angle; /* the refined ellipse (major axis first) */
+    double cov[4];                    /* covariance of the centre, px^2, row-major */
+    double blur;                      /* the edge's Gaussian sigma, pixel box included, px */
+    double paper, contrast;           /* grey levels at the centre's illumination */
+    double noise;                     /* RMS residual, grey levels */
+    size_t n_pixels;                  /* pixels fitted */
+} area_fit_t;
+
+/* The ellipse of a blob refined by a blurred-ellipse intensity model fitted (Gauss-Newton) to the
+ * pixels within about 3 blur sigmas of its outline: grey = (1 + g . (x - x0)) (paper - contrast
+ * Phi(-d(x) / blur)), d the signed distance to the ellipse. Seeded by an edge fit (centre, axes,
+ * angle) and its levels (`paper` grey level outside, `contrast` paper minus inside, negative for
+ * light blobs; `blur` sigma). Pixels within 3 blur + 1 px of anything foreign (a neighbour's or
+ * the plate edge's ink beyond the outline) are left out, with their mirror images through the
+ * centre; `mask` (room for `mask_cap` bytes) is the workspace for that. RANGE if the window
+ * leaves the image or the mask, NOTFOUND for too few pixels, NOCONVERGE / DEGENERATE if the fit
+ * fails (the seed then stands). */
+#define AREA_MASK_MAX 16384
+rigcal_status_t detect_fit_area(area_fit_t *out, uint8_t *mask, size_t mask_cap,
+                                const rigcal_image_t *image, const double centre[2],
+                                const double axes[2], double angle, double paper, double contrast,
+                                double blur);
 
 #ifdef __cplusplus
 }
