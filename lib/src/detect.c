@@ -1003,11 +1003,13 @@ static void append_reason(char *buf, size_t cap, const char *text)
     snprintf(buf + len, cap - len, "%s%s", len ? "; " : "", text);
 }
 
-/* Blobs whose minor semi-axis is below this many edge blur sigmas (and mean radius below
+/* Blobs whose minor semi-axis is below this many edge blur sigmas or AREA_MAX_MINOR_PX (and
+ * mean radius below
  * AREA_MAX_RADIUS px) get their ellipse refined by the intensity model: there the strips along
  * the rays hold the fewest pixels and the opposite edges' blur overlaps. The model costs about
  * 0.25 ms per blob, so wider blobs keep the edge fit. */
 #define AREA_MAX_MINOR_SIGMAS 3.0
+#define AREA_MAX_MINOR_PX 4.5 /* and at least up to this minor semi-axis, whatever the blur */
 #define AREA_MAX_RADIUS 16.0
 
 /* The ellipse of blob `bi` refined by the blurred-ellipse intensity model (detect_fit_area); the
@@ -1018,7 +1020,8 @@ static rigcal_status_t refine_blob(rigcal_detector_t *d, const rigcal_image_t *i
 {
     rigcal_blob_t *b = &d->blobs[bi];
     const double *lv = d->blob_levels + 2 * bi;
-    if (b->ring || !(lv[1] > 0) || b->axes[1] > AREA_MAX_MINOR_SIGMAS * lv[1] ||
+    if (b->ring || !(lv[1] > 0) ||
+        b->axes[1] > fmax(AREA_MAX_MINOR_SIGMAS * lv[1], AREA_MAX_MINOR_PX) ||
         sqrt(b->axes[0] * b->axes[1]) > AREA_MAX_RADIUS)
         return RIGCAL_STATUS_OK;
     area_fit_t af;
