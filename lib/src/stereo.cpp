@@ -555,7 +555,7 @@ extern "C" void rigcal_stereo_params_init(rigcal_stereo_params_t *params)
     params->fix_intrinsics = 0;
     params->pair_rejection_deg = 1.0;
     params->min_baseline_mm = 1.0;
-    params->max_iterations = 100;
+    params->max_iterations = 400;
     params->global = RIGCAL_CALIB_GLOBAL_NONE;
     params->global_max_evaluations = 400;
 }

@@ -43,7 +43,7 @@ typedef struct {
     double pair_rejection_deg;
     /* Below this baseline (mm) the rig is DEGENERATE; default 1.0. */
     double min_baseline_mm;
-    int32_t max_iterations; /* joint LM iterations per pass; default 100 */
+    int32_t max_iterations; /* joint LM iterations per pass; default 400 */
     rigcal_log_t log;       /* default: none */
     /* The joint fit's global stage: an NLopt search (algorithm as in calib.h; NONE skips it)
      * over rt_right_left with the cameras and target poses held, in a box about the better of
