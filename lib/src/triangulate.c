@@ -529,7 +529,7 @@ static inline rigcal_status_t triangulate_one(double xyz[3], double *error_px,
     if (st == RIGCAL_STATUS_OK && method == RIGCAL_TRIANGULATE_OPTIMAL && distorted)
         st = polish_pixel(p, pr, &cost, tri, uv_l, uv_r);
     if (st == RIGCAL_STATUS_OK && error_px && cost < 0) {
-        double e1, e2;
+        double e1 = 0, e2 = 0;
         st = reprojection_sq(&e1, &tri->left, distorted, p, uv_l);
         if (st == RIGCAL_STATUS_OK)
             st = reprojection_sq(&e2, &tri->right, distorted, pr, uv_r);

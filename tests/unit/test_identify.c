@@ -397,7 +397,7 @@ static void add_clutter(scene_t *s, rng_t *rng, size_t count, int w, int h,
                  ax[0] + s->blobs[k].axes[0] + 1.0;
         for (size_t k = 0; k < ndropped && ok; k++) {
             double d = hypot(c[0] - dropped[k][0], c[1] - dropped[k][1]);
-            ok = dropped[k][3] ? d > ax[0] + dropped[k][2] + 1.0
+            ok = dropped[k][3] != 0 ? d > ax[0] + dropped[k][2] + 1.0
                                : !(d < dropped[k][2] && fabs(ax[0] / dropped[k][2] - 1.0) < 0.3);
         }
         if (!ok)

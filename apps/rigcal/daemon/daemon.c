@@ -553,7 +553,8 @@ int daemon_run(const daemon_options_t *o)
     if (rc != DAEMON_EXIT_OK) {
         logf_(d, RIGCAL_LOG_ERROR, "%s", msg);
         d->st.state = DAEMON_STATE_FAILED;
-        snprintf(d->st.last_error, sizeof d->st.last_error, "%s", msg);
+        snprintf(d->st.last_error, sizeof d->st.last_error, "%.*s",
+                 (int)sizeof d->st.last_error - 1, msg);
         write_status(d, 1);
         teardown(d);
         free(d);
