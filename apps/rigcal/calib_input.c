@@ -14,6 +14,22 @@
 #include "cli.h"
 #include "imageio.h"
 
+rigcal_status_t calib_detect_growing(rigcal_detect_point_t **pts, size_t *cap,
+                                     rigcal_detect_result_t *res, rigcal_detector_t *det,
+                                     const rigcal_image_t *image, const rigcal_camera_t *camera)
+{
+    for (;;) {
+        rigcal_status_t st = rigcal_detect(*pts, *cap, res, det, image, camera, NULL);
+        if (st != RIGCAL_STATUS_RANGE)
+            return st;
+        rigcal_detect_point_t *np = realloc(*pts, res->n_needed * sizeof *np);
+        if (!np)
+            return RIGCAL_STATUS_NOMEM;
+        *pts = np;
+        *cap = res->n_needed;
+    }
+}
+
 void calib_views_free(views_t *vs)
 {
     for (size_t i = 0; i < vs->n; i++) {
@@ -146,18 +162,10 @@ int calib_detect_all(views_t *vs, size_t *skipped, const char *cmd, const images
         if (tty)
             fprintf(stderr, "\rrigcal %s: round %d: detecting %zu/%zu", cmd, round, i + 1, im->n);
         rigcal_detect_result_t res;
-        rigcal_status_t st;
-        for (;;) {
-            st = rigcal_detect(pts, cap, &res, det, &im->images[i], camera, NULL);
-            if (st != RIGCAL_STATUS_RANGE)
-                break;
-            rigcal_detect_point_t *np = realloc(pts, res.n_needed * sizeof *np);
-            if (!np) {
-                free(pts);
-                return cli_error(CLI_EXIT_FAILURE, cmd, "out of memory");
-            }
-            pts = np;
-            cap = res.n_needed;
+        rigcal_status_t st = calib_detect_growing(&pts, &cap, &res, det, &im->images[i], camera);
+        if (st == RIGCAL_STATUS_NOMEM) {
+            free(pts);
+            return cli_error(CLI_EXIT_FAILURE, cmd, "out of memory");
         }
         if (st != RIGCAL_STATUS_OK) {
             free(pts);

@@ -32,6 +32,12 @@ typedef struct {
     size_t n;
 } images_t;
 
+/* rigcal_detect into `*pts` (room for `*cap` points), grown with realloc to what the image needs.
+ * Returns rigcal_detect's status, or NOMEM when growing fails (`*pts` stays valid). */
+rigcal_status_t calib_detect_growing(rigcal_detect_point_t **pts, size_t *cap,
+                                     rigcal_detect_result_t *res, rigcal_detector_t *det,
+                                     const rigcal_image_t *image, const rigcal_camera_t *camera);
+
 /* Frees the views' names and points and empties `vs`. */
 void calib_views_free(views_t *vs);
 

@@ -11,6 +11,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include "calib_input.h"
 #include "cli.h"
 #include "imageio.h"
 #include "rigcal/calib.h"
@@ -508,18 +509,11 @@ static int detect_pairs(pairs_in_t *ps, rigcal_detector_t *det, const rigcal_cam
                     ps->n);
         for (int s = 0; s < 2; s++) {
             rigcal_detect_result_t res;
-            rigcal_status_t st;
-            for (;;) {
-                st = rigcal_detect(pts, cap, &res, det, &p->image[s], cams ? cams[s] : NULL, NULL);
-                if (st != RIGCAL_STATUS_RANGE)
-                    break;
-                rigcal_detect_point_t *np = realloc(pts, res.n_needed * sizeof *np);
-                if (!np) {
-                    free(pts);
-                    return cli_error(CLI_EXIT_FAILURE, CMD, "out of memory");
-                }
-                pts = np;
-                cap = res.n_needed;
+            rigcal_status_t st = calib_detect_growing(&pts, &cap, &res, det, &p->image[s],
+                                                      cams ? cams[s] : NULL);
+            if (st == RIGCAL_STATUS_NOMEM) {
+                free(pts);
+                return cli_error(CLI_EXIT_FAILURE, CMD, "out of memory");
             }
             if (st != RIGCAL_STATUS_OK) {
                 free(pts);
