@@ -81,6 +81,9 @@ struct rigcal_detector {
     uint8_t area_mask[AREA_MASK_MAX]; /* detect_fit_area's workspace */
     double edges[2 * MAX_EDGE_POINTS];
     double edge_w[MAX_EDGE_POINTS]; /* each edge point's relative precision */
+    /* Grey levels along the rays in single precision (half the workspace): positions stay double,
+     * and with double profiles bench_detect prints the same figures to 1e-4 px (agrid 11x4 sets,
+     * 30 frames, BENCH_FRAMES=30 bench_detect --no-timing --set "agrid 11x4"). */
     float profiles[MAX_EDGE_POINTS * EDGE_MAX_SAMPLES];
     int32_t *blob_of_circle;
     double *centres, *targets, *conics, *ncentres;
