@@ -372,26 +372,40 @@ static int radial_start(double q[2], const double k[NDIST], const double target[
     return 1;
 }
 
-/* Inverts the distortion by Newton's method from the distorted point itself (close for the
- * moderate distortion of real lenses). `out` (may be NULL) receives the distortion evaluated at
- * the solution, whose Jacobian the caller may invert. Inlined into undistort_core with `rational`
- * constant, so each case gets its own loop. */
-static inline rigcal_status_t undistort_newton(double p[2], distortion_t *out,
-                                               const double k[NDIST], int rational,
-                                               const double target[2])
+/* The series inverse of the radial part of any lens, for the start of the Newton iteration where
+ * radial_start does not apply (decentring terms, a rational denominator). The radial factor's
+ * Taylor series in s = r^2, radial = 1 + c1 s + c2 s^2 + c3 s^3 + c4 s^4 + ..., has c1 = k1 - k4,
+ * c2 = k2 - k4 c1 - k5, c3 = k3 - k4 c2 - k5 c1 - k6, c4 = -(k4 c3 + k5 c2 + k6 c1) (from a = b
+ * radial); the reversion of r_d = r radial(r^2) to fourth order (radial_start's b1..b4, with
+ * -c4 added to b4, which radial_start's polynomial lacks) gives r = r_d l(r_d^2). */
+static void radial_series(double b[4], const double k[NDIST])
+{
+    const double c1 = k[K1] - k[K4], c2 = k[K2] - k[K4] * c1 - k[K5];
+    const double c3 = k[K3] - k[K4] * c2 - k[K5] * c1 - k[K6];
+    const double c4 = -(k[K4] * c3 + k[K5] * c2 + k[K6] * c1), c11 = c1 * c1;
+    b[0] = -c1;
+    b[1] = 3 * c11 - c2;
+    b[2] = -12 * c11 * c1 + 8 * c1 * c2 - c3;
+    b[3] = 5 * (11 * c11 * c11 - 11 * c11 * c2 + 2 * c1 * c3 + c2 * c2) - c4;
+}
+
+/* The scale l(s0) of radial_series at the squared target radius `s0`; usable when > 0. */
+static inline double series_scale(const double b[4], double s0)
+{
+    return 1 + s0 * (b[0] + s0 * (b[1] + s0 * (b[2] + s0 * b[3])));
+}
+
+/* Inverts the distortion by Newton's method from `q` (the start). `out` (may be NULL) receives
+ * the distortion evaluated at the solution, whose Jacobian the caller may invert. Inlined into
+ * undistort_core with `rational` constant, so each case gets its own loop. */
+static inline rigcal_status_t undistort_from(double p[2], distortion_t *out, const double k[NDIST],
+                                             int rational, const double target[2], double q[2],
+                                             double polish_below)
 {
     const double tol2 = UNDISTORT_TOL * UNDISTORT_TOL;
     distortion_t d;
-    double q[2] = {target[0], target[1]}, e2;
+    double e2;
     int steps = 0;
-    /* From a certified radial start the residual is usually at rounding level already, where the
-     * polishing step below cannot help; elsewhere it runs whenever the residual is not 0, as
-     * before. */
-    double polish_below = 0;
-    if (!rational && k[P1] == 0 && k[P2] == 0 && radial_start(q, k, target)) {
-        double rounding = 4 * DBL_EPSILON * (1 + fabs(target[0]) + fabs(target[1]));
-        polish_below = rounding * rounding;
-    }
     for (;;) {
         if (distort_newton(&d, k, rational, q[0], q[1]) != RIGCAL_STATUS_OK)
             return RIGCAL_STATUS_NOCONVERGE;
@@ -430,6 +444,55 @@ static inline rigcal_status_t undistort_newton(double p[2], distortion_t *out,
     if (out)
         *out = d;
     return RIGCAL_STATUS_OK;
+}
+
+/* The series start's result is kept only where the lens is far from flattening out (the distorted
+ * radius growing at least this fast with the radius): nearer its fold the iteration from the
+ * distorted point may fail, and a faster start must not find inverses that iteration would not
+ * (test_camera_undistort_matches_newton_from_target). */
+#define SERIES_SLOPE_MIN 0.1
+
+/* Inverts the distortion by Newton's method. A radial-only lens starts where radial_start
+ * certifies, else at the distorted point itself (close for the moderate distortion of real
+ * lenses). Any other lens starts at the series inverse of its radial part (radial_series; for
+ * decentring terms of real size within about 1e-3 of the root, which saves Newton two or three of
+ * its five or six steps from the distorted point), and only if that fails to converge, or lands
+ * outside the invertible region or near the fold (SERIES_SLOPE_MIN), at the distorted point. */
+static inline rigcal_status_t undistort_newton(double p[2], distortion_t *out,
+                                               const double k[NDIST], int rational,
+                                               const double target[2])
+{
+    double q[2] = {target[0], target[1]};
+    if (!rational && k[P1] == 0 && k[P2] == 0) {
+        /* From a certified radial start the residual is usually at rounding level already, where
+         * the polishing step cannot help; elsewhere it runs whenever the residual is not 0. */
+        double polish_below = 0;
+        if (radial_start(q, k, target)) {
+            double rounding = 4 * DBL_EPSILON * (1 + fabs(target[0]) + fabs(target[1]));
+            polish_below = rounding * rounding;
+        }
+        return undistort_from(p, out, k, rational, target, q, polish_below);
+    }
+    double b[4];
+    radial_series(b, k);
+    const double l = series_scale(b, target[0] * target[0] + target[1] * target[1]);
+    if (l > 0 && l <= DBL_MAX) {
+        double ps[2];
+        distortion_t d;
+        q[0] = target[0] * l;
+        q[1] = target[1] * l;
+        if (undistort_from(ps, &d, k, rational, target, q, 0) == RIGCAL_STATUS_OK &&
+            d.slope > SERIES_SLOPE_MIN) {
+            p[0] = ps[0];
+            p[1] = ps[1];
+            if (out)
+                *out = d;
+            return RIGCAL_STATUS_OK;
+        }
+        q[0] = target[0];
+        q[1] = target[1];
+    }
+    return undistort_from(p, out, k, rational, target, q, 0);
 }
 
 static rigcal_status_t undistort_core(double p[2], distortion_t *out, const double k[NDIST],
@@ -534,17 +597,96 @@ static void unproject_radial_block(double *xy, int64_t slow[UNPROJECT_BLOCK],
     }
 }
 
+/* Distortion evaluations the Newton block below takes side by side (about 3 for real lenses from
+ * the series start: quadratic convergence to 1e-12); a pixel that has not converged by then is
+ * left to the scalar path. */
+#define NEWTON_BLOCK_EVALS 8
+
+/* UNPROJECT_BLOCK pixels of any other lens (decentring terms, a rational denominator): the
+ * scalar path's Newton iteration from its first start (undistort_newton's series start), its
+ * polish and its fold-over checks, the pixels side by side so that their independent iterations
+ * overlap instead of waiting on each other's divisions. A pixel stops where the scalar path
+ * stops (its residual within the tolerance) and keeps its point while the others go on, so each
+ * result has the scalar path's bits. Sets `slow[j]` for the pixels left to the scalar path (not
+ * converged within NEWTON_BLOCK_EVALS, an evaluation or Jacobian failure, a failed check: the
+ * scalar path then gives them their status); the others get `xy` (block-major pairs). */
+static void unproject_newton_block(double *xy, int64_t slow[UNPROJECT_BLOCK],
+                                   const rigcal_camera_t *c, int rational, const double *uv)
+{
+    const double *k = c->dist;
+    const double tol2 = UNDISTORT_TOL * UNDISTORT_TOL;
+    double t[UNPROJECT_BLOCK][2], q[UNPROJECT_BLOCK][2], e2[UNPROJECT_BLOCK], b[4];
+    distortion_t d[UNPROJECT_BLOCK];
+    int64_t active[UNPROJECT_BLOCK], bad[UNPROJECT_BLOCK];
+    radial_series(b, k);
+    for (int j = 0; j < UNPROJECT_BLOCK; ++j) {
+        pixel_target(t[j], c, uv + 2 * j);
+        /* undistort_newton's first start; a pixel without it goes to the scalar path. */
+        const double l = series_scale(b, t[j][0] * t[j][0] + t[j][1] * t[j][1]);
+        q[j][0] = t[j][0] * l;
+        q[j][1] = t[j][1] * l;
+        active[j] = 1;
+        bad[j] = !(l > 0 && l <= DBL_MAX);
+    }
+    int64_t any = 1;
+    for (int it = 0; it < NEWTON_BLOCK_EVALS && any; ++it) {
+        any = 0;
+        for (int j = 0; j < UNPROJECT_BLOCK; ++j) {
+            /* A converged pixel is evaluated again at its unchanged point: the same values. */
+            bad[j] |= distort_newton(&d[j], k, rational, q[j][0], q[j][1]) != RIGCAL_STATUS_OK;
+            const double e = residual2(&d[j], t[j]);
+            e2[j] = e;
+            const int64_t go = active[j] & !bad[j] & !(e <= tol2);
+            const int64_t regular = det2_is_regular(d[j].d_xy);
+            bad[j] |= go & !regular;
+            double s[2] = {q[j][0], q[j][1]};
+            newton_step(s, &d[j], t[j]);
+            const int64_t take = go & regular;
+            q[j][0] = take ? s[0] : q[j][0];
+            q[j][1] = take ? s[1] : q[j][1];
+            bad[j] |= take & !(isfinite(s[0]) && isfinite(s[1]));
+            active[j] = take;
+            any |= take;
+        }
+    }
+    for (int j = 0; j < UNPROJECT_BLOCK; ++j) {
+        /* undistort_from's polish (polish_below is 0 without a radial start) and checks. */
+        distortion_t dj = d[j];
+        double p[2] = {q[j][0], q[j][1]};
+        if (e2[j] > 0 && det2_is_regular(dj.d_xy)) {
+            double s[2] = {p[0], p[1]};
+            distortion_t d2;
+            newton_step(s, &dj, t[j]);
+            if (distort_newton(&d2, k, rational, s[0], s[1]) == RIGCAL_STATUS_OK &&
+                residual2(&d2, t[j]) < e2[j]) {
+                p[0] = s[0];
+                p[1] = s[1];
+                dj = d2;
+            }
+        }
+        slow[j] = active[j] | bad[j] | !(dj.radial > 0) | !(dj.slope > SERIES_SLOPE_MIN) |
+                  !(det2(dj.d_xy) > 0);
+        xy[2 * j] = p[0];
+        xy[2 * j + 1] = p[1];
+    }
+}
+
 void camera_unproject_many(double *xy, rigcal_status_t *status, const rigcal_camera_t *camera,
                            const double *uv, size_t n)
 {
     const double *k = camera->dist;
-    const int radial = k[P1] == 0 && k[P2] == 0 && k[K4] == 0 && k[K5] == 0 && k[K6] == 0 &&
-                       (k[K1] != 0 || k[K2] != 0 || k[K3] != 0);
+    const int rational = k[K4] != 0 || k[K5] != 0 || k[K6] != 0;
+    const int distorted = rational || k[K1] != 0 || k[K2] != 0 || k[K3] != 0 || k[P1] != 0 ||
+                          k[P2] != 0;
+    const int radial = !rational && k[P1] == 0 && k[P2] == 0 && distorted;
     size_t i = 0;
-    if (radial) {
+    if (distorted) {
         for (; i + UNPROJECT_BLOCK <= n; i += UNPROJECT_BLOCK) {
             int64_t slow[UNPROJECT_BLOCK];
-            unproject_radial_block(xy + 2 * i, slow, camera, uv + 2 * i);
+            if (radial)
+                unproject_radial_block(xy + 2 * i, slow, camera, uv + 2 * i);
+            else
+                unproject_newton_block(xy + 2 * i, slow, camera, rational, uv + 2 * i);
             for (int j = 0; j < UNPROJECT_BLOCK; ++j) {
                 status[i + j] = RIGCAL_STATUS_OK;
                 if (slow[j])
