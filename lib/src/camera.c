@@ -597,6 +597,13 @@ static void unproject_radial_block(double *xy, int64_t slow[UNPROJECT_BLOCK],
     }
 }
 
+/* Inline every call in the function (where the compiler can). */
+#if defined(__GNUC__)
+#define FLATTEN __attribute__((flatten))
+#else
+#define FLATTEN
+#endif
+
 /* Distortion evaluations the Newton block below takes side by side (about 3 for real lenses from
  * the series start: quadratic convergence to 1e-12); a pixel that has not converged by then is
  * left to the scalar path. */
@@ -609,8 +616,10 @@ static void unproject_radial_block(double *xy, int64_t slow[UNPROJECT_BLOCK],
  * stops (its residual within the tolerance) and keeps its point while the others go on, so each
  * result has the scalar path's bits. Sets `slow[j]` for the pixels left to the scalar path (not
  * converged within NEWTON_BLOCK_EVALS, an evaluation or Jacobian failure, a failed check: the
- * scalar path then gives them their status); the others get `xy` (block-major pairs). */
-static void unproject_newton_block(double *xy, int64_t slow[UNPROJECT_BLOCK],
+ * scalar path then gives them their status); the others get `xy` (block-major pairs).
+ * Flattened (GCC, clang): the evaluations and steps inlined into the lanes' loops, whose calls
+ * otherwise cost more than their arithmetic. */
+FLATTEN static void unproject_newton_block(double *xy, int64_t slow[UNPROJECT_BLOCK],
                                    const rigcal_camera_t *c, int rational, const double *uv)
 {
     const double *k = c->dist;
