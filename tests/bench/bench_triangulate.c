@@ -48,18 +48,44 @@ static double cpu_s(void)
 }
 
 /* ---- The rig: 1280x960, baseline 120 mm, slightly different cameras, a small rotation. ---- */
-static rigcal_rig_t make_rig(int distorted)
+
+/* The lenses of the throughput figures: every model, and brown5 with and without its decentring
+ * terms (they take different undistortion paths). */
+enum { LENS_PINHOLE, LENS_BROWN5, LENS_BROWN5_TANGENTIAL, LENS_RATIONAL8, N_LENSES };
+static const char *const lens_names[N_LENSES] = {
+    "pinhole", "brown5 k1 -0.2 k2 0.06", "brown5 + p1 p2 1e-3", "rational8 + k4 k5 k6"};
+
+static rigcal_rig_t make_rig(int lens)
 {
     rigcal_rig_t rig;
     memset(&rig, 0, sizeof rig);
-    const rigcal_model_t model = distorted ? RIGCAL_MODEL_BROWN5 : RIGCAL_MODEL_PINHOLE;
+    const rigcal_model_t model = lens == LENS_PINHOLE    ? RIGCAL_MODEL_PINHOLE
+                                 : lens == LENS_RATIONAL8 ? RIGCAL_MODEL_RATIONAL8
+                                                          : RIGCAL_MODEL_BROWN5;
     rigcal_camera_init(&rig.left, model, 1280, 960, 1100, 1100, 639.5, 479.5);
     rigcal_camera_init(&rig.right, model, 1280, 960, 1106, 1104, 643.2, 476.8);
-    if (distorted) {
+    if (lens != LENS_PINHOLE) {
         rig.left.dist[0] = -0.21;
         rig.left.dist[1] = 0.07;
         rig.right.dist[0] = -0.19;
         rig.right.dist[1] = 0.05;
+    }
+    if (lens == LENS_BROWN5_TANGENTIAL || lens == LENS_RATIONAL8) {
+        rig.left.dist[2] = 1.1e-3;
+        rig.left.dist[3] = -0.6e-3;
+        rig.right.dist[2] = -0.8e-3;
+        rig.right.dist[3] = 0.7e-3;
+    }
+    if (lens == LENS_RATIONAL8) {
+        /* A wide-angle lens's denominator flattens the radial factor (OpenCV's rational model). */
+        rig.left.dist[4] = -0.01;
+        rig.left.dist[5] = 0.12;
+        rig.left.dist[6] = -0.03;
+        rig.left.dist[7] = 0.01;
+        rig.right.dist[4] = -0.008;
+        rig.right.dist[5] = 0.10;
+        rig.right.dist[6] = -0.02;
+        rig.right.dist[7] = 0.008;
     }
     const double rt[6] = {0.004, -0.012, 0.002, -120, 0.4, 0.9};
     memcpy(rig.rt_right_left, rt, sizeof rt);
@@ -134,8 +160,8 @@ static void run_throughput(int quick)
            n, trials, min_s);
     printf("  %-24s %-9s %22s %22s %7s\n", "rig", "method", "with error (M/s)", "xyz only (M/s)",
            "failed");
-    for (int distorted = 0; distorted < 2; ++distorted) {
-        rigcal_rig_t rig = make_rig(distorted);
+    for (int lens = 0; lens < N_LENSES; ++lens) {
+        rigcal_rig_t rig = make_rig(lens);
         rigcal_triangulator_t tri;
         rigcal_triangulator_init(&tri, &rig);
         make_pairs(ul, ur, n, &tri);
@@ -147,7 +173,7 @@ static void run_throughput(int quick)
             const double xyz_only =
                 rate(&best_xyz, &tri, methods[m], ul, ur, n, xyz, NULL, min_s, trials, NULL);
             printf("  %-24s %-9s %8.2f (best %6.2f) %8.2f (best %6.2f) %7zu\n",
-                   distorted ? "brown5 k1 -0.2 k2 0.06" : "pinhole", method_names[m],
+                   lens_names[lens], method_names[m],
                    with_err * 1e-6, best_err * 1e-6, xyz_only * 1e-6, best_xyz * 1e-6, failed);
         }
     }
@@ -211,7 +237,7 @@ static int run_accuracy(const char *spec, int distorted, int quick)
     rigcal_target_get_info(&info, target);
     size_t n_circles = 0;
     const rigcal_circle_t *circles = rigcal_target_circles(target, &n_circles);
-    rigcal_rig_t rig = make_rig(distorted);
+    rigcal_rig_t rig = make_rig(distorted ? LENS_BROWN5 : LENS_PINHOLE);
     rigcal_triangulator_t tri;
     rigcal_triangulator_init(&tri, &rig);
     rigcal_render_rig_t rrig = {rig.left, rig.right, {0}};
