@@ -1229,9 +1229,9 @@ static void test_camera_undistort_radial_start_matches_newton_from_target(void *
 }
 
 /* camera_unproject_many gives the bits and statuses of one camera_unproject_checked call per
- * pixel: radial-only lenses of random strength (its block path, fold-overs included: pixels far
- * outside the frame), a lens with decentring terms and a rational one (the scalar path), and
- * counts that are not a multiple of the block. */
+ * pixel: radial-only lenses of random strength (its radial block, fold-overs included: pixels far
+ * outside the frame), lenses with random decentring terms, with and without a rational
+ * denominator (the Newton block), and counts that are not a multiple of the block. */
 static void test_camera_unproject_many_matches_single(void **state)
 {
     (void)state;
@@ -1239,8 +1239,8 @@ static void test_camera_unproject_many_matches_single(void **state)
     static double uv[N][2], many[N][2], one[N][2];
     static rigcal_status_t st_many[N];
     rng_t rng = {0x3a11u};
-    int block_ok = 0, failed = 0;
-    for (int t = 0; t < 60; ++t) {
+    int block_ok = 0, failed = 0, newton_ok = 0;
+    for (int t = 0; t < 80; ++t) {
         double dist[8] = {rng_uniform(&rng, -0.6, 0.3), rng_uniform(&rng, -0.2, 0.3), 0, 0,
                           t % 2 ? rng_uniform(&rng, -0.1, 0.1) : 0};
         rigcal_model_t model = RIGCAL_MODEL_BROWN5;
@@ -1252,6 +1252,17 @@ static void test_camera_unproject_many_matches_single(void **state)
             dist[5] = 0.02;
         } else if (t == 59) {
             memset(dist, 0, sizeof dist);
+        } else if (t >= 60) {
+            /* Random decentring terms (the Newton block), half of them with a rational
+             * denominator. */
+            dist[2] = rng_uniform(&rng, -0.01, 0.01);
+            dist[3] = rng_uniform(&rng, -0.01, 0.01);
+            if (t >= 70) {
+                model = RIGCAL_MODEL_RATIONAL8;
+                dist[5] = rng_uniform(&rng, -0.2, 0.6);
+                dist[6] = rng_uniform(&rng, -0.1, 0.1);
+                dist[7] = rng_uniform(&rng, -0.02, 0.02);
+            }
         }
         rigcal_camera_t c = make_camera(model, dist);
         const size_t n = N - (size_t)(t % 8);
@@ -1275,10 +1286,13 @@ static void test_camera_unproject_many_matches_single(void **state)
             }
             assert_memory_equal(many[i], one[i], sizeof one[i]);
             block_ok += t < 57;
+            newton_ok += t >= 60;
         }
     }
-    print_message("unproject_many: %d radial pixels agree, %d failures agree\n", block_ok, failed);
-    assert_true(block_ok > 30000 && failed > 1000);
+    print_message("unproject_many: %d radial pixels agree, %d decentring/rational pixels agree, "
+                  "%d failures agree\n",
+                  block_ok, newton_ok, failed);
+    assert_true(block_ok > 30000 && newton_ok > 10000 && failed > 1000);
 }
 
 #define CASE_TEST(fn, cs)                                                                          \

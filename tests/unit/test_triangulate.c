@@ -700,6 +700,93 @@ static void test_triangulate_batch_equals_single(void **state)
         RIGCAL_STATUS_INVAL);
 }
 
+/* Every lens model through the batch's undistortion blocks, with points at the image corners where
+ * the distortion is strongest: strong barrel radial-only brown5 (its Halley block), brown5 with
+ * large decentring terms and a wide-angle rational8 (the Newton block from the series start).
+ * The right camera's pixel may lie off its image (up to 300 px, where its lens still inverts).
+ * The batch gives one call per point's bits, and without noise every method recovers the point
+ * (so the blocks are right, not merely consistent). */
+static void test_triangulate_batch_every_model_corners(void **state)
+{
+    (void)state;
+    enum { N = 403 };
+    static double ul[N][2], ur[N][2], truth[N][3], xb[N][3], eb[N], xs[N][3], es[N];
+    static const double lenses[3][8] = {
+        {-0.38, 0.16, 0, 0, -0.03},
+        {-0.27, 0.09, 0.004, -0.003, -0.01},
+        {0.3, -0.05, 0.002, -0.0015, 0.004, 0.62, -0.09, 0.02},
+    };
+    for (int lens = 0; lens < 3; ++lens) {
+        rigcal_rig_t rig = make_rig(1);
+        const rigcal_model_t model = lens == 2 ? RIGCAL_MODEL_RATIONAL8 : RIGCAL_MODEL_BROWN5;
+        rig.left.model = rig.right.model = model;
+        memcpy(rig.left.dist, lenses[lens], sizeof lenses[lens]);
+        memcpy(rig.right.dist, lenses[lens], sizeof lenses[lens]);
+        rig.right.dist[0] *= 0.9;
+        rig.right.dist[2] = -rig.right.dist[2];
+        rigcal_triangulator_t tri;
+        assert_int_equal(rigcal_triangulator_init(&tri, &rig), RIGCAL_STATUS_OK);
+        rng_t rng = {0xc0e7u + (uint64_t)lens};
+        for (int i = 0; i < N; ++i) {
+            /* A left pixel within 60 px of a corner, its ray out to 0.4-3 m. */
+            for (int tries = 0;; ++tries) {
+                if (tries == 10000)
+                    fail_msg("lens %d: no corner point %d seen by the right camera", lens, i);
+                const double u = rng_uniform(&rng, 0, 60), v = rng_uniform(&rng, 0, 60);
+                const double uv[2] = {i % 2 ? W - 1 - u : u, (i / 2) % 2 ? H - 1 - v : v};
+                double x[2], pr[3], xr[2];
+                assert_int_equal(rigcal_camera_unproject(x, NULL, &tri.left, uv), RIGCAL_STATUS_OK);
+                const double z = rng_uniform(&rng, 400, 3000);
+                const double p[3] = {x[0] * z, x[1] * z, z};
+                rigcal_pose_transform(pr, NULL, NULL, tri.rt_right_left, p);
+                if (rigcal_camera_project(ul[i], NULL, NULL, &tri.left, p) != RIGCAL_STATUS_OK ||
+                    rigcal_camera_project(ur[i], NULL, NULL, &tri.right, pr) != RIGCAL_STATUS_OK ||
+                    !(ur[i][0] > -300 && ur[i][0] < W + 300 && ur[i][1] > -300 &&
+                      ur[i][1] < H + 300) ||
+                    rigcal_camera_unproject(xr, NULL, &tri.right, ur[i]) != RIGCAL_STATUS_OK)
+                    continue;
+                memcpy(truth[i], p, sizeof p);
+                break;
+            }
+        }
+        for (int noisy = 0; noisy < 2; ++noisy) {
+            for (int m = 0; m < N_METHODS; ++m) {
+                size_t failed = 99, expect_failed = 0;
+                for (int i = 0; i < N; ++i)
+                    expect_failed += rigcal_triangulate(xs[i], &es[i], &tri, methods[m], ul[i],
+                                                        ur[i]) != RIGCAL_STATUS_OK;
+                assert_int_equal(rigcal_triangulate_batch(&xb[0][0], eb, &failed, &tri, methods[m],
+                                                          &ul[0][0], &ur[0][0], N),
+                                 RIGCAL_STATUS_OK);
+                assert_int_equal(failed, expect_failed);
+                assert_memory_equal(xb, xs, sizeof xb);
+                assert_memory_equal(eb, es, sizeof eb);
+                if (noisy)
+                    continue;
+                /* Noise-free: the point to 1e-6 relative, the reprojection error below 1e-6 px. */
+                double worst = 0, worst_px = 0;
+                for (int i = 0; i < N; ++i) {
+                    const double d = sqrt((xb[i][0] - truth[i][0]) * (xb[i][0] - truth[i][0]) +
+                                          (xb[i][1] - truth[i][1]) * (xb[i][1] - truth[i][1]) +
+                                          (xb[i][2] - truth[i][2]) * (xb[i][2] - truth[i][2]));
+                    worst = fmax(worst, d / truth[i][2]);
+                    worst_px = fmax(worst_px, eb[i]);
+                }
+                if (!(worst < 1e-6 && worst_px < 1e-6))
+                    fail_msg("lens %d %s: relative 3-D error %.3g, reprojection %.3g px", lens,
+                             method_names[m], worst, worst_px);
+                assert_int_equal(failed, 0);
+            }
+            for (int i = 0; i < N; ++i) {
+                for (int j = 0; j < 2; ++j) {
+                    ul[i][j] += 0.5 * rng_gauss(&rng);
+                    ur[i][j] += 0.5 * rng_gauss(&rng);
+                }
+            }
+        }
+    }
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
@@ -717,6 +804,7 @@ int main(void)
         cmocka_unit_test(test_triangulate_point_behind_degenerate),
         cmocka_unit_test(test_triangulate_bad_input),
         cmocka_unit_test(test_triangulate_batch_equals_single),
+        cmocka_unit_test(test_triangulate_batch_every_model_corners),
     };
     return cmocka_run_group_tests(tests, NULL, NULL);
 }
