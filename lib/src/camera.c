@@ -458,6 +458,14 @@ static inline rigcal_status_t undistort_from(double p[2], distortion_t *out, con
  * decentring terms of real size within about 1e-3 of the root, which saves Newton two or three of
  * its five or six steps from the distorted point), and only if that fails to converge, or lands
  * outside the invertible region or near the fold (SERIES_SLOPE_MIN), at the distorted point. */
+/* The squared residual at rounding level for `target`, below which the polishing step cannot
+ * help. */
+static inline double rounding2(const double target[2])
+{
+    const double rounding = 4 * DBL_EPSILON * (1 + fabs(target[0]) + fabs(target[1]));
+    return rounding * rounding;
+}
+
 static inline rigcal_status_t undistort_newton(double p[2], distortion_t *out,
                                                const double k[NDIST], int rational,
                                                const double target[2])
@@ -467,10 +475,8 @@ static inline rigcal_status_t undistort_newton(double p[2], distortion_t *out,
         /* From a certified radial start the residual is usually at rounding level already, where
          * the polishing step cannot help; elsewhere it runs whenever the residual is not 0. */
         double polish_below = 0;
-        if (radial_start(q, k, target)) {
-            double rounding = 4 * DBL_EPSILON * (1 + fabs(target[0]) + fabs(target[1]));
-            polish_below = rounding * rounding;
-        }
+        if (radial_start(q, k, target))
+            polish_below = rounding2(target);
         return undistort_from(p, out, k, rational, target, q, polish_below);
     }
     double b[4];
@@ -481,7 +487,10 @@ static inline rigcal_status_t undistort_newton(double p[2], distortion_t *out,
         distortion_t d;
         q[0] = target[0] * l;
         q[1] = target[1] * l;
-        if (undistort_from(ps, &d, k, rational, target, q, 0) == RIGCAL_STATUS_OK &&
+        /* Newton's last step from within 1e-6 or so of the root usually lands at rounding
+         * level: no polish then, as after the radial start. */
+        if (undistort_from(ps, &d, k, rational, target, q, rounding2(target)) ==
+                RIGCAL_STATUS_OK &&
             d.slope > SERIES_SLOPE_MIN) {
             p[0] = ps[0];
             p[1] = ps[1];
@@ -659,10 +668,11 @@ FLATTEN static void unproject_newton_block(double *xy, int64_t slow[UNPROJECT_BL
         }
     }
     for (int j = 0; j < UNPROJECT_BLOCK; ++j) {
-        /* undistort_from's polish (polish_below is 0 without a radial start) and checks. */
+        /* undistort_from's polish (below rounding2 none, as undistort_newton's series start)
+         * and checks. */
         distortion_t dj = d[j];
         double p[2] = {q[j][0], q[j][1]};
-        if (e2[j] > 0 && det2_is_regular(dj.d_xy)) {
+        if (e2[j] > rounding2(t[j]) && det2_is_regular(dj.d_xy)) {
             double s[2] = {p[0], p[1]};
             distortion_t d2;
             newton_step(s, &dj, t[j]);

@@ -59,6 +59,13 @@ rigcal_status_t rigcal_triangulator_init(rigcal_triangulator_t *tri, const rigca
     return RIGCAL_STATUS_OK;
 }
 
+/* Inline every call in the function (where the compiler can): the batch's per-point helpers. */
+#if defined(__GNUC__)
+#define FLATTEN __attribute__((flatten))
+#else
+#define FLATTEN
+#endif
+
 /* ---- Small vector helpers -------------------------------------------------------------------- */
 
 static double dot3(const double a[3], const double b[3])
@@ -587,7 +594,7 @@ rigcal_status_t rigcal_triangulate(double xyz[3], double *error_px,
 /* The batch for a method that needs no undistortion Jacobian, with distortion: a block of
  * points is undistorted at a time (camera_unproject_many: the bits of one call per point), then
  * each is triangulated. */
-static size_t batch_undistorted_first(double *xyz, double *error_px, const rig_consts_t *rc,
+FLATTEN static size_t batch_undistorted_first(double *xyz, double *error_px, const rig_consts_t *rc,
                                       rigcal_triangulate_method_t method, const double *uv_left,
                                       const double *uv_right, size_t n)
 {
