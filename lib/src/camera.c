@@ -736,10 +736,20 @@ static rigcal_status_t project_normalised(double uv[2], double d_xy[4], double *
     distortion_t d;
     double d_dist[2 * NDIST], xd, yd;
     const double *k = c->dist;
-    if (!d_xy && !d_params && k[K4] == 0 && k[K5] == 0 && k[K6] == 0) {
-        /* The point alone, without the rational denominator: distort_eval's values. */
+    if (!d_xy && !d_params) {
+        /* The point alone: distort_eval's values without its Jacobian (and without the rational
+         * denominator when there is none). */
         double r2 = x * x + y * y, q[2];
-        distort_apply(q, k, x, y, r2, 1 + r2 * (k[K1] + r2 * (k[K2] + r2 * k[K3])));
+        double radial = 1 + r2 * (k[K1] + r2 * (k[K2] + r2 * k[K3]));
+        if (k[K4] != 0 || k[K5] != 0 || k[K6] != 0) {
+            double b = 1 + r2 * (k[K4] + r2 * (k[K5] + r2 * k[K6]));
+            double b_size = 1 + r2 * (fabs(k[K4]) + r2 * (fabs(k[K5]) + r2 * fabs(k[K6])));
+            if (!(fabs(b) > 4 * DBL_EPSILON * b_size))
+                return RIGCAL_STATUS_DEGENERATE;
+            double ib = 1 / b;
+            radial = radial * ib;
+        }
+        distort_apply(q, k, x, y, r2, radial);
         xd = q[0];
         yd = q[1];
     } else {
