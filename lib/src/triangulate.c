@@ -185,8 +185,17 @@ static int rays_parallel(const double d1[3], const double d2[3])
  * sigma2 sigma3 v4 u4^T); with noise a column carries the other vectors at relative size
  * sigma4/sigma_i, and each inverse-iteration step v <- C C^T v shrinks them by (sigma4/sigma_i)^2,
  * so a few steps reach rounding level. No square roots of A^T A's eigenvalues, no SVD sweeps. */
-static rigcal_status_t solve_linear(double xyz[3], const rig_consts_t *rc, const double x1[2],
-                                    const double x2[2])
+/* The inverse iteration's state for one correspondence. */
+typedef struct {
+    double cm[16];      /* C = adj(A), row-major */
+    double v0[4], v[4]; /* C's largest column as it is, and scaled to a largest component of 1 */
+    double last_change;
+    int raw_start;
+} dlt_t;
+
+/* Builds A's adjugate and the start; DEGENERATE when A has rank 2 or less. */
+static rigcal_status_t dlt_setup(dlt_t *s, const rig_consts_t *rc, const double x1[2],
+                                 const double x2[2])
 {
     const double *r = rc->tri->rotation, *t = rc->t_unit;
     /* Rows 0 and 1 are (-1, 0, x1, 0) and (0, -1, y1, 0); rows 2 and 3 follow. The adjugate is
@@ -216,6 +225,7 @@ static rigcal_status_t solve_linear(double xyz[3], const rig_consts_t *rc, const
         -c1 - y * c0, -c3 + x * c0, -a3[0] * x - a3[1] * y - a3[2], a2[0] * x + a2[1] * y + a2[2],
     };
     /* clang-format on */
+    memcpy(s->cm, cm, sizeof cm);
     /* Start from C's largest column. */
     int best = 0;
     double best_n2 = -1;
@@ -233,40 +243,51 @@ static rigcal_status_t solve_linear(double xyz[3], const rig_consts_t *rc, const
      * direction, all that is sought, is the same. */
     /* The first step multiplies the column as it is, so that its scaling is not on the way to
      * the step, when C C^T times it (about |C|^3) can neither overflow nor underflow. */
-    const int raw_start = best_n2 > 1e-200 && best_n2 < 1e200;
-    const double v0[4] = {cm[best], cm[4 + best], cm[8 + best], cm[12 + best]};
-    double v[4];
-    double inv = 1 / max_abs4(v0);
+    s->raw_start = best_n2 > 1e-200 && best_n2 < 1e200;
     for (int i = 0; i < 4; ++i)
-        v[i] = v0[i] * inv;
-    double last_change = 1;
-    for (int step = 0; step < DLT_MAX_STEPS; ++step) {
-        const double *s = step == 0 && raw_start ? v0 : v;
-        double w[4], u[4];
-        for (int j = 0; j < 4; ++j)
-            w[j] = cm[j] * s[0] + cm[4 + j] * s[1] + cm[8 + j] * s[2] + cm[12 + j] * s[3];
-        for (int i = 0; i < 4; ++i)
-            u[i] = cm[4 * i] * w[0] + cm[4 * i + 1] * w[1] + cm[4 * i + 2] * w[2] +
-                   cm[4 * i + 3] * w[3];
-        const double m = max_abs4(u);
-        if (!(m > 0) || !isfinite(m))
-            break;
-        inv = 1 / m;
-        /* The eigenvector's sign is free; C C^T is positive semi-definite, so u keeps v's. */
-        double change = 0;
-        for (int i = 0; i < 4; ++i) {
-            u[i] *= inv;
-            const double d = fabs(u[i] - v[i]);
-            change = d > change ? d : change;
-            v[i] = u[i];
-        }
-        /* Each step shrinks the error by about the same factor, change / last_change, so what
-         * is left after this one is about change^2 / last_change: stop when that (or the step
-         * itself) is below the tolerance, without a step just to confirm it. */
-        if (change <= DLT_TOL || change * change <= DLT_TOL * last_change)
-            break;
-        last_change = change;
+        s->v0[i] = cm[4 * i + best];
+    const double inv = 1 / max_abs4(s->v0);
+    for (int i = 0; i < 4; ++i)
+        s->v[i] = s->v0[i] * inv;
+    s->last_change = 1;
+    return RIGCAL_STATUS_OK;
+}
+
+/* Inverse-iteration step `step`; returns nonzero when the iteration is done. */
+static inline int dlt_step(dlt_t *st, int step)
+{
+    const double *cm = st->cm, *s = step == 0 && st->raw_start ? st->v0 : st->v;
+    double w[4], u[4];
+    for (int j = 0; j < 4; ++j)
+        w[j] = cm[j] * s[0] + cm[4 + j] * s[1] + cm[8 + j] * s[2] + cm[12 + j] * s[3];
+    for (int i = 0; i < 4; ++i)
+        u[i] = cm[4 * i] * w[0] + cm[4 * i + 1] * w[1] + cm[4 * i + 2] * w[2] +
+               cm[4 * i + 3] * w[3];
+    const double m = max_abs4(u);
+    if (!(m > 0) || !isfinite(m))
+        return 1;
+    const double inv = 1 / m;
+    /* The eigenvector's sign is free; C C^T is positive semi-definite, so u keeps v's. */
+    double change = 0;
+    for (int i = 0; i < 4; ++i) {
+        u[i] *= inv;
+        const double d = fabs(u[i] - st->v[i]);
+        change = d > change ? d : change;
+        st->v[i] = u[i];
     }
+    /* Each step shrinks the error by about the same factor, change / last_change, so what is
+     * left after this one is about change^2 / last_change: stop when that (or the step itself)
+     * is below the tolerance, without a step just to confirm it. */
+    if (change <= DLT_TOL || change * change <= DLT_TOL * st->last_change)
+        return 1;
+    st->last_change = change;
+    return step + 1 == DLT_MAX_STEPS;
+}
+
+/* The point from the iteration's vector. */
+static rigcal_status_t dlt_finish(double xyz[3], const rig_consts_t *rc, dlt_t *s)
+{
+    double *v = s->v;
     /* The vector's sign is free: take W > 0, so that a point behind the cameras shows as a
      * negative depth in the caller's test. W near 0 is a point at infinity. */
     if (v[3] < 0) {
@@ -281,6 +302,17 @@ static rigcal_status_t solve_linear(double xyz[3], const rig_consts_t *rc, const
     xyz[1] = v[1] * scale;
     xyz[2] = v[2] * scale;
     return RIGCAL_STATUS_OK;
+}
+
+static rigcal_status_t solve_linear(double xyz[3], const rig_consts_t *rc, const double x1[2],
+                                    const double x2[2])
+{
+    dlt_t s;
+    if (dlt_setup(&s, rc, x1, x2) != RIGCAL_STATUS_OK)
+        return RIGCAL_STATUS_DEGENERATE;
+    for (int step = 0; !dlt_step(&s, step); ++step) {
+    }
+    return dlt_finish(xyz, rc, &s);
 }
 
 /* ---- OPTIMAL: Lindstrom's niter2 in a pixel metric --------------------------------------------
@@ -472,13 +504,14 @@ static void set_nan(double xyz[3], double *error_px)
         *error_px = NAN;
 }
 
-/* Everything but the argument checks of rigcal_triangulate (shared with the batch, so the two
- * give the same bits). Inlined into the batch's loop per method. */
-static inline rigcal_status_t triangulate_one(double xyz[3], double *error_px,
-                                              const rig_consts_t *rc,
-                                              rigcal_triangulate_method_t method,
-                                              const double uv_l[2], const double uv_r[2],
-                                              const double *pre, rigcal_status_t pre_st)
+/* The first part of one correspondence, up to the solve: the input checks, the normalised points
+ * (from `pre`, the batch's undistortion with status `pre_st`, when not NULL) and, for OPTIMAL,
+ * their derivatives, and the parallel-ray test. On failure `xyz` and the error are NaN. */
+static inline rigcal_status_t prepare_one(double x1[2], double x2[2], double d1[4], double d2[4],
+                                          double xyz[3], double *error_px, const rig_consts_t *rc,
+                                          rigcal_triangulate_method_t method, const double uv_l[2],
+                                          const double uv_r[2], const double *pre,
+                                          rigcal_status_t pre_st)
 {
     const rigcal_triangulator_t *tri = rc->tri;
     if (!isfinite(uv_l[0]) || !isfinite(uv_l[1]) || !isfinite(uv_r[0]) || !isfinite(uv_r[1])) {
@@ -487,7 +520,6 @@ static inline rigcal_status_t triangulate_one(double xyz[3], double *error_px,
     }
     const int distorted = tri->distorted != 0;
     const int want_d = method == RIGCAL_TRIANGULATE_OPTIMAL;
-    double x1[2], x2[2], d1[4], d2[4];
     rigcal_status_t st = pre_st;
     if (pre) {
         x1[0] = pre[0];
@@ -510,21 +542,17 @@ static inline rigcal_status_t triangulate_one(double xyz[3], double *error_px,
         set_nan(xyz, error_px);
         return RIGCAL_STATUS_DEGENERATE;
     }
-    double p[3];
-    switch (method) {
-    case RIGCAL_TRIANGULATE_LINEAR:
-        st = solve_linear(p, rc, x1, x2);
-        break;
-    case RIGCAL_TRIANGULATE_OPTIMAL:
-        st = solve_optimal(p, tri, x1, d1, x2, d2);
-        break;
-    case RIGCAL_TRIANGULATE_MIDPOINT:
-        st = solve_midpoint(p, tri, x1, x2);
-        break;
-    default:
-        st = RIGCAL_STATUS_INVAL;
-        break;
-    }
+    return RIGCAL_STATUS_OK;
+}
+
+/* The rest of one correspondence from the solved point `p` (status `st` of the solve): in front
+ * of both cameras, OPTIMAL's pixel polish, the reprojection error. */
+static inline rigcal_status_t finish_one(double xyz[3], double *error_px, const rig_consts_t *rc,
+                                         rigcal_triangulate_method_t method, const double uv_l[2],
+                                         const double uv_r[2], double p[3], rigcal_status_t st)
+{
+    const rigcal_triangulator_t *tri = rc->tri;
+    const int distorted = tri->distorted != 0;
     double pr[3];
     if (st == RIGCAL_STATUS_OK) {
         transform(pr, tri->rotation, tri->rt_right_left + 3, p);
@@ -554,6 +582,38 @@ static inline rigcal_status_t triangulate_one(double xyz[3], double *error_px,
     if (error_px)
         *error_px = sqrt(0.5 * cost);
     return RIGCAL_STATUS_OK;
+}
+
+/* Everything but the argument checks of rigcal_triangulate (shared with the batch, so the two
+ * give the same bits). Inlined into the batch's loop per method. */
+static inline rigcal_status_t triangulate_one(double xyz[3], double *error_px,
+                                              const rig_consts_t *rc,
+                                              rigcal_triangulate_method_t method,
+                                              const double uv_l[2], const double uv_r[2],
+                                              const double *pre, rigcal_status_t pre_st)
+{
+    const rigcal_triangulator_t *tri = rc->tri;
+    double x1[2], x2[2], d1[4], d2[4];
+    rigcal_status_t st =
+        prepare_one(x1, x2, d1, d2, xyz, error_px, rc, method, uv_l, uv_r, pre, pre_st);
+    if (st != RIGCAL_STATUS_OK)
+        return st;
+    double p[3];
+    switch (method) {
+    case RIGCAL_TRIANGULATE_LINEAR:
+        st = solve_linear(p, rc, x1, x2);
+        break;
+    case RIGCAL_TRIANGULATE_OPTIMAL:
+        st = solve_optimal(p, tri, x1, d1, x2, d2);
+        break;
+    case RIGCAL_TRIANGULATE_MIDPOINT:
+        st = solve_midpoint(p, tri, x1, x2);
+        break;
+    default:
+        st = RIGCAL_STATUS_INVAL;
+        break;
+    }
+    return finish_one(xyz, error_px, rc, method, uv_l, uv_r, p, st);
 }
 
 static int method_is_valid(rigcal_triangulate_method_t method)
@@ -591,9 +651,66 @@ rigcal_status_t rigcal_triangulate(double xyz[3], double *error_px,
 /* Points per block of the batch's undistortion. */
 #define BATCH_BLOCK 64
 
+/* Correspondences whose DLT iterations run side by side. */
+#define DLT_LANES 8
+
+/* LINEAR for `m` undistorted correspondences (xl, xr: m x 2, their statuses sl, sr; the other
+ * arrays start at the block): triangulate_one's steps, with the inverse iterations of DLT_LANES
+ * points interleaved, each stopping where it would alone, so that their divisions overlap
+ * instead of waiting on each other. The same bits as one call per point. Returns the failures. */
+static size_t linear_lanes(double *xyz, double *error_px, const rig_consts_t *rc,
+                           const double *uv_left, const double *uv_right, const double *xl,
+                           const double *xr, const rigcal_status_t *sl,
+                           const rigcal_status_t *sr, size_t m)
+{
+    size_t failed = 0;
+    for (size_t j0 = 0; j0 < m; j0 += DLT_LANES) {
+        const size_t nl = m - j0 < DLT_LANES ? m - j0 : DLT_LANES;
+        dlt_t s[DLT_LANES];
+        rigcal_status_t st[DLT_LANES];
+        int prepared[DLT_LANES], active[DLT_LANES], any = 0;
+        for (size_t l = 0; l < nl; ++l) {
+            const size_t j = j0 + l;
+            const double pre[4] = {xl[2 * j], xl[2 * j + 1], xr[2 * j], xr[2 * j + 1]};
+            double x1[2], x2[2], d1[4], d2[4];
+            st[l] = prepare_one(x1, x2, d1, d2, xyz + 3 * j, error_px ? error_px + j : NULL, rc,
+                                RIGCAL_TRIANGULATE_LINEAR, uv_left + 2 * j, uv_right + 2 * j, pre,
+                                sl[j] != RIGCAL_STATUS_OK ? sl[j] : sr[j]);
+            prepared[l] = st[l] == RIGCAL_STATUS_OK;
+            if (prepared[l])
+                st[l] = dlt_setup(&s[l], rc, x1, x2);
+            active[l] = st[l] == RIGCAL_STATUS_OK;
+            any |= active[l];
+        }
+        for (int step = 0; any; ++step) {
+            any = 0;
+            for (size_t l = 0; l < nl; ++l) {
+                if (active[l]) {
+                    active[l] = !dlt_step(&s[l], step);
+                    any |= active[l];
+                }
+            }
+        }
+        for (size_t l = 0; l < nl; ++l) {
+            const size_t j = j0 + l;
+            if (!prepared[l]) {
+                ++failed; /* prepare_one set the NaNs */
+                continue;
+            }
+            double p[3];
+            if (st[l] == RIGCAL_STATUS_OK)
+                st[l] = dlt_finish(p, rc, &s[l]);
+            failed += finish_one(xyz + 3 * j, error_px ? error_px + j : NULL, rc,
+                                 RIGCAL_TRIANGULATE_LINEAR, uv_left + 2 * j, uv_right + 2 * j, p,
+                                 st[l]) != RIGCAL_STATUS_OK;
+        }
+    }
+    return failed;
+}
+
 /* The batch for a method that needs no undistortion Jacobian, with distortion: a block of
  * points is undistorted at a time (camera_unproject_many: the bits of one call per point), then
- * each is triangulated. */
+ * each is triangulated (LINEAR's by linear_lanes). */
 FLATTEN static size_t batch_undistorted_first(double *xyz, double *error_px, const rig_consts_t *rc,
                                       rigcal_triangulate_method_t method, const double *uv_left,
                                       const double *uv_right, size_t n)
@@ -605,20 +722,18 @@ FLATTEN static size_t batch_undistorted_first(double *xyz, double *error_px, con
         rigcal_status_t sl[BATCH_BLOCK], sr[BATCH_BLOCK];
         camera_unproject_many(xl, sl, &rc->tri->left, uv_left + 2 * i0, m);
         camera_unproject_many(xr, sr, &rc->tri->right, uv_right + 2 * i0, m);
+        if (method == RIGCAL_TRIANGULATE_LINEAR) {
+            failed += linear_lanes(xyz + 3 * i0, error_px ? error_px + i0 : NULL, rc,
+                                   uv_left + 2 * i0, uv_right + 2 * i0, xl, xr, sl, sr, m);
+            continue;
+        }
         for (size_t j = 0; j < m; ++j) {
             const size_t i = i0 + j;
             const double pre[4] = {xl[2 * j], xl[2 * j + 1], xr[2 * j], xr[2 * j + 1]};
             const rigcal_status_t st = sl[j] != RIGCAL_STATUS_OK ? sl[j] : sr[j];
-            rigcal_status_t got;
-            if (method == RIGCAL_TRIANGULATE_LINEAR)
-                got = triangulate_one(xyz + 3 * i, error_px ? error_px + i : NULL, rc,
-                                      RIGCAL_TRIANGULATE_LINEAR, uv_left + 2 * i, uv_right + 2 * i,
-                                      pre, st);
-            else
-                got = triangulate_one(xyz + 3 * i, error_px ? error_px + i : NULL, rc,
+            failed += triangulate_one(xyz + 3 * i, error_px ? error_px + i : NULL, rc,
                                       RIGCAL_TRIANGULATE_MIDPOINT, uv_left + 2 * i,
-                                      uv_right + 2 * i, pre, st);
-            failed += got != RIGCAL_STATUS_OK;
+                                      uv_right + 2 * i, pre, st) != RIGCAL_STATUS_OK;
         }
     }
     return failed;
