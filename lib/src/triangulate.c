@@ -708,20 +708,29 @@ static size_t linear_lanes(double *xyz, double *error_px, const rig_consts_t *rc
     return failed;
 }
 
-/* The batch for a method that needs no undistortion Jacobian, with distortion: a block of
- * points is undistorted at a time (camera_unproject_many: the bits of one call per point), then
- * each is triangulated (LINEAR's by linear_lanes). */
-FLATTEN static size_t batch_undistorted_first(double *xyz, double *error_px, const rig_consts_t *rc,
-                                      rigcal_triangulate_method_t method, const double *uv_left,
-                                      const double *uv_right, size_t n)
+/* The batch for a method that needs no undistortion Jacobian (MIDPOINT with distortion, LINEAR
+ * always): a block of points is normalised at a time (with distortion camera_unproject_many: the
+ * bits of one call per point), then each is triangulated (LINEAR's by linear_lanes). */
+FLATTEN static size_t batch_normalised_first(double *xyz, double *error_px,
+                                             const rig_consts_t *rc,
+                                             rigcal_triangulate_method_t method,
+                                             const double *uv_left, const double *uv_right,
+                                             size_t n)
 {
     size_t failed = 0;
     for (size_t i0 = 0; i0 < n; i0 += BATCH_BLOCK) {
         const size_t m = n - i0 < BATCH_BLOCK ? n - i0 : BATCH_BLOCK;
         double xl[2 * BATCH_BLOCK], xr[2 * BATCH_BLOCK];
         rigcal_status_t sl[BATCH_BLOCK], sr[BATCH_BLOCK];
-        camera_unproject_many(xl, sl, &rc->tri->left, uv_left + 2 * i0, m);
-        camera_unproject_many(xr, sr, &rc->tri->right, uv_right + 2 * i0, m);
+        if (rc->tri->distorted) {
+            camera_unproject_many(xl, sl, &rc->tri->left, uv_left + 2 * i0, m);
+            camera_unproject_many(xr, sr, &rc->tri->right, uv_right + 2 * i0, m);
+        } else {
+            for (size_t j = 0; j < m; ++j) {
+                sl[j] = normalise(xl + 2 * j, NULL, &rc->tri->left, 0, uv_left + 2 * (i0 + j));
+                sr[j] = normalise(xr + 2 * j, NULL, &rc->tri->right, 0, uv_right + 2 * (i0 + j));
+            }
+        }
         if (method == RIGCAL_TRIANGULATE_LINEAR) {
             failed += linear_lanes(xyz + 3 * i0, error_px ? error_px + i0 : NULL, rc,
                                    uv_left + 2 * i0, uv_right + 2 * i0, xl, xr, sl, sr, m);
@@ -749,12 +758,12 @@ rigcal_status_t rigcal_triangulate_batch(double *xyz, double *error_px, size_t *
     rig_consts_t rc;
     rig_consts_init(&rc, tri);
     size_t failed = 0;
-    if (tri->distorted && method != RIGCAL_TRIANGULATE_OPTIMAL) {
-        failed = batch_undistorted_first(xyz, error_px, &rc, method, uv_left, uv_right, n);
+    if ((tri->distorted && method != RIGCAL_TRIANGULATE_OPTIMAL) ||
+        method == RIGCAL_TRIANGULATE_LINEAR) {
+        failed = batch_normalised_first(xyz, error_px, &rc, method, uv_left, uv_right, n);
     } else {
         switch (method) {
-        case RIGCAL_TRIANGULATE_LINEAR:
-            BATCH_LOOP(RIGCAL_TRIANGULATE_LINEAR)
+        case RIGCAL_TRIANGULATE_LINEAR: /* batch_normalised_first */
             break;
         case RIGCAL_TRIANGULATE_OPTIMAL:
             BATCH_LOOP(RIGCAL_TRIANGULATE_OPTIMAL)
