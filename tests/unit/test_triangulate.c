@@ -621,6 +621,31 @@ static void test_triangulate_bad_input(void **state)
 
 /* ---- batch ----------------------------------------------------------------------------------- */
 
+/* Runs the batch over `n` pairs into `xb`, `eb` and checks that it gives one call per point's
+ * bits (failures' NaNs included) and counts the failures; returns that count. */
+static size_t batch_check_bits(double (*xb)[3], double *eb, const rigcal_triangulator_t *tri,
+                               rigcal_triangulate_method_t method, const double (*ul)[2],
+                               const double (*ur)[2], int n)
+{
+    double(*xs)[3] = malloc((size_t)n * sizeof *xs);
+    double *es = malloc((size_t)n * sizeof *es);
+    assert_non_null(xs);
+    assert_non_null(es);
+    size_t failed = 12345, expect_failed = 0;
+    for (int i = 0; i < n; ++i)
+        expect_failed +=
+            rigcal_triangulate(xs[i], &es[i], tri, method, ul[i], ur[i]) != RIGCAL_STATUS_OK;
+    assert_int_equal(rigcal_triangulate_batch(&xb[0][0], eb, &failed, tri, method, &ul[0][0],
+                                              &ur[0][0], (size_t)n),
+                     RIGCAL_STATUS_OK);
+    assert_int_equal(failed, expect_failed);
+    assert_memory_equal(xb, xs, (size_t)n * sizeof *xs);
+    assert_memory_equal(eb, es, (size_t)n * sizeof *es);
+    free(xs);
+    free(es);
+    return failed;
+}
+
 #define BATCH_N 500
 
 /* The batch gives the same bits as one call per point, failures (NaNs) included, and counts
@@ -628,8 +653,7 @@ static void test_triangulate_bad_input(void **state)
 static void test_triangulate_batch_equals_single(void **state)
 {
     (void)state;
-    static double ul[BATCH_N][2], ur[BATCH_N][2], xb[BATCH_N][3], eb[BATCH_N], xs[BATCH_N][3],
-        es[BATCH_N], xn[BATCH_N][3];
+    static double ul[BATCH_N][2], ur[BATCH_N][2], xb[BATCH_N][3], eb[BATCH_N], xn[BATCH_N][3];
     /* 0: pinhole; 1: lenses with decentring terms; 2: radial-only lenses (the batch undistorts
      * these by blocks). */
     for (int distorted = 0; distorted < 3; ++distorted) {
@@ -656,22 +680,13 @@ static void test_triangulate_batch_equals_single(void **state)
         ul[31][0] = 3000;
         ul[31][1] = 478.25;
         for (int m = 0; m < N_METHODS; ++m) {
-            size_t failed = 12345, expect_failed = 0;
-            for (int i = 0; i < BATCH_N; ++i)
-                expect_failed += rigcal_triangulate(xs[i], &es[i], &tri, methods[m], ul[i],
-                                                    ur[i]) != RIGCAL_STATUS_OK;
-            assert_int_equal(rigcal_triangulate_batch(&xb[0][0], eb, &failed, &tri, methods[m],
-                                                      &ul[0][0], &ur[0][0], BATCH_N),
-                             RIGCAL_STATUS_OK);
-            assert_true(expect_failed >= 2);
-            assert_int_equal(failed, expect_failed);
-            assert_memory_equal(xb, xs, sizeof xb);
-            assert_memory_equal(eb, es, sizeof eb);
+            assert_true(batch_check_bits(xb, eb, &tri, methods[m], (const double(*)[2])ul,
+                                         (const double(*)[2])ur, BATCH_N) >= 2);
             /* Without errors or a failure count: the same points. */
             assert_int_equal(rigcal_triangulate_batch(&xn[0][0], NULL, NULL, &tri, methods[m],
                                                       &ul[0][0], &ur[0][0], BATCH_N),
                              RIGCAL_STATUS_OK);
-            assert_memory_equal(xn, xs, sizeof xn);
+            assert_memory_equal(xn, xb, sizeof xn);
         }
         assert_true(isnan(xb[7][0]) && isnan(xb[19][2]) && isnan(eb[7]));
     }
@@ -710,7 +725,7 @@ static void test_triangulate_batch_every_model_corners(void **state)
 {
     (void)state;
     enum { N = 403 };
-    static double ul[N][2], ur[N][2], truth[N][3], xb[N][3], eb[N], xs[N][3], es[N];
+    static double ul[N][2], ur[N][2], truth[N][3], xb[N][3], eb[N];
     static const double lenses[3][8] = {
         {-0.38, 0.16, 0, 0, -0.03},
         {-0.27, 0.09, 0.004, -0.003, -0.01},
@@ -751,16 +766,9 @@ static void test_triangulate_batch_every_model_corners(void **state)
         }
         for (int noisy = 0; noisy < 2; ++noisy) {
             for (int m = 0; m < N_METHODS; ++m) {
-                size_t failed = 99, expect_failed = 0;
-                for (int i = 0; i < N; ++i)
-                    expect_failed += rigcal_triangulate(xs[i], &es[i], &tri, methods[m], ul[i],
-                                                        ur[i]) != RIGCAL_STATUS_OK;
-                assert_int_equal(rigcal_triangulate_batch(&xb[0][0], eb, &failed, &tri, methods[m],
-                                                          &ul[0][0], &ur[0][0], N),
-                                 RIGCAL_STATUS_OK);
-                assert_int_equal(failed, expect_failed);
-                assert_memory_equal(xb, xs, sizeof xb);
-                assert_memory_equal(eb, es, sizeof eb);
+                const size_t failed = batch_check_bits(xb, eb, &tri, methods[m],
+                                                       (const double(*)[2])ul,
+                                                       (const double(*)[2])ur, N);
                 if (noisy)
                     continue;
                 /* Noise-free: the point to 1e-6 relative, the reprojection error below 1e-6 px. */
