@@ -89,7 +89,11 @@ RIGCAL_API rigcal_status_t rigcal_camera_distort(double distorted[2], double d_d
                                                  const rigcal_camera_t *camera,
                                                  const double undistorted[2]);
 
-/* Inverse of rigcal_camera_distort by Newton's method from the distorted point. Converged when the
+/* Inverse of rigcal_camera_distort by Newton's method, from a closer start than the distorted
+ * point where one is at hand (a series inverse of the radial part, kept only where the lens is far
+ * from its fold), else from the distorted point; the result is the root the iteration from the
+ * distorted point finds, to the tolerance (tested over grids reaching past each lens's fold, where
+ * the faster start never inverts a point that iteration refuses). Converged when the
  * re-distorted point is within 1e-12 of `distorted` (normalised units); NOCONVERGE if it is not
  * within 50 iterations or the Jacobian turns singular (outside the region where the model is
  * invertible), and also if the solution lies past the model's fold-over, where the distorted
