@@ -930,18 +930,20 @@ static int fit_boundary_once(rigcal_detector_t *d, rigcal_blob_t *blob, double l
                              const double axes[2], double angle, int32_t dark_inside, double r_rel,
                              int32_t refine)
 {
-    size_t n = 0;
+    size_t n = 0, n_mirrored = 0;
     double contrast = 0;
     /* Rays from the moment ellipse: each edge point comes from the pixels of its own strip
      * (detect_edges_impl), so the rays need only cross the outline near-normally; a second cast
      * from a first fit moves the centres by under 0.002 px RMS on rendered frames. */
     if (detect_edges_impl(d->edges, MAX_EDGE_POINTS, &n, &contrast, d->profiles, im, centre, axes,
-                          angle, dark_inside, 0, refine, d->edge_w, levels) != RIGCAL_STATUS_OK ||
+                          angle, dark_inside, 0, refine, d->edge_w, levels,
+                          &n_mirrored) != RIGCAL_STATUS_OK ||
         n < 6 || detect_fit_conic_weighted(blob, d->edges, refine ? d->edge_w : NULL, n) !=
                      RIGCAL_STATUS_OK)
         return 0;
     blob->contrast = dark_inside ? contrast : -contrast;
-    if (10 * (size_t)blob->n_edges < 7 * edge_ray_count(blob->axes, MAX_EDGE_POINTS))
+    /* Most rays must find the edge (their mirrors, dropped for symmetry alone, count as found). */
+    if (10 * ((size_t)blob->n_edges + n_mirrored) < 7 * edge_ray_count(blob->axes, MAX_EDGE_POINTS))
         return 0;
     const double r_fit = r_rel > 0 ? r_rel : sqrt(blob->axes[0] * blob->axes[1]);
     if (!(blob->residual_px <= fmax(d->params.max_residual_px, d->params.max_residual_rel * r_fit)))
@@ -1143,7 +1145,7 @@ static rigcal_status_t normalised_conic(rigcal_detector_t *d, double conic[6], d
         }
     } else {
         st = detect_edges_impl(d->edges, MAX_EDGE_POINTS, &n, NULL, d->profiles, im, b->ellipse,
-                               b->axes, b->angle, !d->light, 0, 1, d->edge_w, NULL);
+                               b->axes, b->angle, !d->light, 0, 1, d->edge_w, NULL, NULL);
         if (st != RIGCAL_STATUS_OK)
             return st;
     }

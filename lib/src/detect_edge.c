@@ -276,7 +276,7 @@ rigcal_status_t rigcal_detect_edges(double *points_xy, size_t capacity, size_t *
     if (!ws)
         return RIGCAL_STATUS_NOMEM;
     rigcal_status_t st = detect_edges_impl(points_xy, capacity, count, contrast, ws, image, centre,
-                                           axes, angle, dark_inside, search_px, 1, NULL, NULL);
+                                           axes, angle, dark_inside, search_px, 1, NULL, NULL, NULL);
     free(ws);
     return st;
 }
@@ -294,7 +294,7 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
                                   double *contrast, float *ws, const rigcal_image_t *image,
                                   const double centre[2], const double axes[2], double angle,
                                   int32_t dark_inside, double search_px, int32_t refine,
-                                  double *weights, double levels_out[2])
+                                  double *weights, double levels_out[2], size_t *n_mirrored)
 {
     const double a = axes[0], b = axes[1];
     const double cphi = cos(angle), sphi = sin(angle);
@@ -439,6 +439,44 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
             k_den += sums[3] - sums[1] * sums[1] / sums[0];
         }
     }
+    /* Blur pulls each edge point inwards by an amount that grows with the outline's curvature
+     * there (0.3-0.6 px at the ends of a narrow steep ellipse, semi-axes 16-35 x 5-8 px, blur
+     * 1.1-1.5 px): the same at both ends of every diameter, so the points' inward pulls cancel in
+     * the fitted centre only while the points come in mirror pairs through it. A ray lost on one
+     * side (a neighbour's ink in its window) breaks that and moves the centre away from the lost
+     * side, by up to 0.07 px for a neighbour a few px off the flank near one end: its mirror ray
+     * goes too. The rays' centre is the blob's first estimate, within a fraction of a pixel of
+     * the true one, close enough for the pulls to match. Not when that leaves fewer than half the
+     * rays, nor on a blob of minor semi-axis under 4 px: crowded by steeply seen neighbours, its
+     * shape from the fewer points is too noisy to identify it by (2 of 44 circles lost on a
+     * rendered frame), and its ellipse comes from the intensity model later (detect.c).
+     * Ray i's mirror lies at index i + n/2: the ray there, or (n odd) both rays beside it. Each
+     * ray's slot keeps in v[6] whether the ray found its edge (its samples are spent). */
+    for (size_t i = 0; i < n_rays; i++) {
+        float *v = ws + i * EDGE_MAX_SAMPLES;
+        v[6] = isnan(v[0]) ? 1.0f : 0.0f;
+    }
+    size_t n_lost = 0, n_kept = 0;
+    for (int pass = 0; pass < 2; pass++) {
+        for (size_t i = 0; i < n_rays; i++) {
+            float *v = ws + i * EDGE_MAX_SAMPLES;
+            const size_t j0 = (i + n_rays / 2) % n_rays, j1 = (i + (n_rays + 1) / 2) % n_rays;
+            if (v[6] != 0)
+                continue;
+            const int lone =
+                ws[j0 * EDGE_MAX_SAMPLES + 6] != 0 || ws[j1 * EDGE_MAX_SAMPLES + 6] != 0;
+            if (pass == 0) {
+                n_kept += !lone;
+            } else if (lone) {
+                v[0] = NAN;
+                n_lost++;
+            }
+        }
+        if (2 * n_kept < n_rays || b < 4.0)
+            break;
+    }
+    if (n_mirrored)
+        *n_mirrored = n_lost;
     /* The edge's steepness (1 / its blur sigma) pooled over the rays; each ray's offset is then
      * its strip's weighted mean of d - z / k. */
     const double kz = k_den > 0 ? k_num / k_den : 0;

@@ -19,12 +19,14 @@ size_t edge_ray_count(const double axes[2], size_t capacity);
  * `ws` holds edge_ray_count() * EDGE_MAX_SAMPLES floats of workspace. `refine` zero: the mid
  * level crossings alone (a rough outline), else refined by the blurred-edge model. `weights` (may
  * be NULL; room for `capacity`) receives each point's relative precision (the inverse variance of
- * its offset along the ray up to a common factor, normalised to mean 1). */
+ * its offset along the ray up to a common factor, normalised to mean 1). A ray whose mirror through
+ * the centre found no edge is dropped too (the points come in mirror pairs); `n_mirrored` (may be
+ * NULL) receives the number dropped for that alone. */
 rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *count,
                                   double *contrast, float *ws, const rigcal_image_t *image,
                                   const double centre[2], const double axes[2], double angle,
                                   int32_t dark_inside, double search_px, int32_t refine,
-                                  double *weights, double levels_out[2]);
+                                  double *weights, double levels_out[2], size_t *n_mirrored);
 
 /* rigcal_detect_fit_conic with a weight per point (`weights`: n positive values, e.g. the inverse
  * variances of the points up to a common factor, mean 1; NULL: all 1) in the geometric refinement:
