@@ -574,6 +574,73 @@ static void test_detect_true_centre_tilted_view(void **state)
     scene_free(&s);
 }
 
+/* Two narrow, steeply seen circles side by side, cumcm2008's A and B in two views of
+ * bench_detect (cumcm2008 frame 26, cumcm2008 close frame 59: poses, blur, vignetting and
+ * gradient as there, no noise): semi-axes 16 x 5 and 34 x 7 px at 67 and 63 deg, blur 1.4-1.5
+ * px, each flank under a pixel from the other's outline near its end. The rays there see the
+ * neighbour's ink and are dropped; blur pulls a narrow ellipse's end points inwards by up to
+ * 0.6 px (end curvature radius b^2/a ~1.4 px), and with rays missing on one side only the
+ * fitted centre moved away from the neighbour: 0.070 / 0.040 and 0.081 / 0.043 px (A / B)
+ * before the rays came in mirror pairs, at most 0.0125 px now (0.0039 / 0.0055 in the second
+ * view). The bound sits between. */
+static void test_detect_narrow_neighbours(void **state)
+{
+    (void)state;
+    static const struct {
+        int32_t w, h;
+        double f, rt[6], blur, vignetting, gradient, gradient_angle;
+    } views[2] = {
+        {1024, 768, 1577,
+         {-2.2422105567447432, -0.90572547384580904, 1.5700654033442916, -113.24524805317766,
+          9.5719296175398743, 1128.9134657199324},
+         1.4730448169542834, 0.098976412454511678, 0.14441928959810191, 1.7083429746044145},
+        {1280, 960, 1100,
+         {0.2142107137226856, 2.0492074984544697, 0.41423947904454445, 66.299110565655496,
+          39.159576109269146, 326.64289831939038},
+         1.3979431318116069, 0.17578091866596351, 0.22110947184353508, 2.822380337785936},
+    };
+    double worst = 0;
+    for (int v = 0; v < 2; v++) {
+        scene_t s;
+        memset(&s, 0, sizeof s);
+        rigcal_target_error_t err;
+        assert_int_equal(rigcal_target_from_spec(&s.target, &err, "cumcm2008"), RIGCAL_STATUS_OK);
+        assert_int_equal(rigcal_camera_init(&s.camera, RIGCAL_MODEL_PINHOLE, views[v].w, views[v].h,
+                                            views[v].f, views[v].f, (views[v].w - 1) / 2.0,
+                                            (views[v].h - 1) / 2.0),
+                         RIGCAL_STATUS_OK);
+        memcpy(s.rt, views[v].rt, sizeof s.rt);
+        rigcal_render_params_t rp;
+        rigcal_render_params_init(&rp);
+        rp.blur = views[v].blur;
+        rp.noise = 0;
+        rp.vignetting = views[v].vignetting;
+        rp.gradient = views[v].gradient;
+        rp.gradient_angle = views[v].gradient_angle;
+        assert_int_equal(rigcal_image_alloc(&s.image, views[v].w, views[v].h, RIGCAL_IMAGE_GREY8),
+                         RIGCAL_STATUS_OK);
+        assert_int_equal(rigcal_render(&s.image, &rp, &s.camera, s.rt, s.target),
+                         RIGCAL_STATUS_OK);
+        assert_int_equal(rigcal_render_truth(s.truth, 64, &s.n, &s.camera, s.rt, s.target),
+                         RIGCAL_STATUS_OK);
+        rigcal_detector_t *det = truth_detector(&s);
+        rigcal_detect_point_t pts[8];
+        rigcal_detect_result_t res;
+        assert_int_equal(rigcal_detect(pts, 8, &res, det, &s.image, NULL, NULL), RIGCAL_STATUS_OK);
+        assert_int_equal(res.outcome, RIGCAL_DETECT_FOUND);
+        for (size_t j = 0; j < res.n_points; j++) {
+            const rigcal_render_truth_point_t *t = truth_of(&s, pts[j].id);
+            assert_non_null(t);
+            if (pts[j].id <= 1) /* A and B */
+                worst = fmax(worst, hypot(pts[j].centre[0] - t->centre[0],
+                                          pts[j].centre[1] - t->centre[1]));
+        }
+        rigcal_detector_destroy(det);
+        scene_free(&s);
+    }
+    assert_true(worst < 0.03);
+}
+
 /* RMS and mean of the true-centre error over the circles of a few rendered views of an asymmetric
  * grid (44 circles of radius r_px each), identified by the renderer's truth. */
 static void grid_centre_error(double *rms, double mean[2], double r_px, double tilt_deg,
@@ -1059,6 +1126,7 @@ int main(void)
         cmocka_unit_test(test_detect_fit_conic_noisy_covariance),
         cmocka_unit_test(test_detect_true_centres_exact),
         cmocka_unit_test(test_detect_true_centre_tilted_view),
+        cmocka_unit_test(test_detect_narrow_neighbours),
         cmocka_unit_test(test_detect_true_centre_distorted),
         cmocka_unit_test(test_detect_edges_small_sharp_circles),
         cmocka_unit_test(test_detect_edges_illumination_gradient),
