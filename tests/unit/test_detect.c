@@ -84,9 +84,10 @@ typedef struct {
     size_t n;
 } scene_t;
 
-static void scene_render_with(scene_t *s, const char *spec, int32_t w, int32_t h, double f,
-                              double tilt_deg, double spin, double ox, double oy, double z,
-                              const rigcal_render_params_t *rp)
+/* The scene of a pinhole camera of focal `f` from pose `rt`, or (rt NULL) make_pose's. */
+static void scene_render_pose(scene_t *s, const char *spec, int32_t w, int32_t h, double f,
+                              const double *rt, double tilt_deg, double spin, double ox, double oy,
+                              double z, const rigcal_render_params_t *rp)
 {
     memset(s, 0, sizeof *s);
     rigcal_target_error_t err;
@@ -96,11 +97,21 @@ static void scene_render_with(scene_t *s, const char *spec, int32_t w, int32_t h
     assert_int_equal(rigcal_camera_init(&s->camera, RIGCAL_MODEL_PINHOLE, w, h, f, f, (w - 1) / 2.0,
                                         (h - 1) / 2.0),
                      RIGCAL_STATUS_OK);
-    make_pose(s->rt, &info, tilt_deg * M_PI / 180, 0.3, spin, ox, oy, z);
+    if (rt)
+        memcpy(s->rt, rt, sizeof s->rt);
+    else
+        make_pose(s->rt, &info, tilt_deg * M_PI / 180, 0.3, spin, ox, oy, z);
     assert_int_equal(rigcal_image_alloc(&s->image, w, h, RIGCAL_IMAGE_GREY8), RIGCAL_STATUS_OK);
     assert_int_equal(rigcal_render(&s->image, rp, &s->camera, s->rt, s->target), RIGCAL_STATUS_OK);
     assert_int_equal(rigcal_render_truth(s->truth, 64, &s->n, &s->camera, s->rt, s->target),
                      RIGCAL_STATUS_OK);
+}
+
+static void scene_render_with(scene_t *s, const char *spec, int32_t w, int32_t h, double f,
+                              double tilt_deg, double spin, double ox, double oy, double z,
+                              const rigcal_render_params_t *rp)
+{
+    scene_render_pose(s, spec, w, h, f, NULL, tilt_deg, spin, ox, oy, z, rp);
 }
 
 static void scene_render(scene_t *s, const char *spec, int32_t w, int32_t h, double f,
@@ -601,15 +612,6 @@ static void test_detect_narrow_neighbours(void **state)
     };
     double worst = 0;
     for (int v = 0; v < 2; v++) {
-        scene_t s;
-        memset(&s, 0, sizeof s);
-        rigcal_target_error_t err;
-        assert_int_equal(rigcal_target_from_spec(&s.target, &err, "cumcm2008"), RIGCAL_STATUS_OK);
-        assert_int_equal(rigcal_camera_init(&s.camera, RIGCAL_MODEL_PINHOLE, views[v].w, views[v].h,
-                                            views[v].f, views[v].f, (views[v].w - 1) / 2.0,
-                                            (views[v].h - 1) / 2.0),
-                         RIGCAL_STATUS_OK);
-        memcpy(s.rt, views[v].rt, sizeof s.rt);
         rigcal_render_params_t rp;
         rigcal_render_params_init(&rp);
         rp.blur = views[v].blur;
@@ -617,12 +619,9 @@ static void test_detect_narrow_neighbours(void **state)
         rp.vignetting = views[v].vignetting;
         rp.gradient = views[v].gradient;
         rp.gradient_angle = views[v].gradient_angle;
-        assert_int_equal(rigcal_image_alloc(&s.image, views[v].w, views[v].h, RIGCAL_IMAGE_GREY8),
-                         RIGCAL_STATUS_OK);
-        assert_int_equal(rigcal_render(&s.image, &rp, &s.camera, s.rt, s.target),
-                         RIGCAL_STATUS_OK);
-        assert_int_equal(rigcal_render_truth(s.truth, 64, &s.n, &s.camera, s.rt, s.target),
-                         RIGCAL_STATUS_OK);
+        scene_t s;
+        scene_render_pose(&s, "cumcm2008", views[v].w, views[v].h, views[v].f, views[v].rt, 0, 0, 0,
+                          0, 0, &rp);
         rigcal_detector_t *det = truth_detector(&s);
         rigcal_detect_point_t pts[8];
         rigcal_detect_result_t res;
