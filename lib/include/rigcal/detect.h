@@ -395,8 +395,10 @@ RIGCAL_API rigcal_status_t rigcal_detect_components(rigcal_component_t *componen
  * pixel weighted by the inverse variance of its probit. Ink and paper levels: the profiles'
  * extremes, modelled as linear across the blob where they were sampled, the darker level in
  * proportion to the brighter (illumination multiplies both). A linear illumination L moves a blurred edge by
- * -sigma^2 grad L / L; the points are corrected for it. INVAL, NOTFOUND (no ray found an edge),
- * NOMEM. */
+ * -sigma^2 grad L / L; the points are corrected for it. A ray whose mirror through the centre
+ * found no edge is left out too, so that blur's inward pull, larger where the outline curves
+ * more, stays symmetric (unless that leaves under half the rays, or the minor semi-axis is under
+ * 4 px). INVAL, NOTFOUND (no ray found an edge), NOMEM. */
 RIGCAL_API rigcal_status_t rigcal_detect_edges(double *points_xy, size_t capacity, size_t *count,
                                                double *contrast, const rigcal_image_t *image,
                                                const double centre[2], const double axes[2],
