@@ -59,8 +59,13 @@ struct rigcal_detector {
     size_t fg_cap;
     bg_run_t *bg;
     size_t bg_cap;
+    size_t n_fg; /* fg runs of the last components_run */
     int32_t *fg_label, *bg_label;
     size_t fg_label_cap, bg_label_cap;
+    int32_t *hull_rows; /* component_hull's workspace: per row leftmost, rightmost pixel */
+    size_t hull_rows_cap;
+    double *hull_xy; /* and its corners and hull */
+    size_t hull_xy_cap;
     sums_t *fg_sums, *bg_sums;
     size_t fg_sums_cap, bg_sums_cap;
     rigcal_component_t *comps;
@@ -217,6 +222,8 @@ void rigcal_detector_destroy(rigcal_detector_t *d)
     free(d->fg);
     free(d->bg);
     free(d->fg_label);
+    free(d->hull_rows);
+    free(d->hull_xy);
     free(d->bg_label);
     free(d->fg_sums);
     free(d->bg_sums);
@@ -861,6 +868,7 @@ static rigcal_status_t components_run(rigcal_detector_t *d, fill_row_fn fill, co
     }
     if (n_runs)
         *n_runs = s.n_fg;
+    d->n_fg = s.n_fg;
     return label_components(d, &s, h);
 }
 
@@ -983,6 +991,108 @@ typedef struct {
     size_t rejected_size, rejected_fill, border, rejected_fit, rings;
 } filter_counts_t;
 
+/* The convex hull of component `k` (the pixels' squares): its centroid `centre`, moment
+ * ellipse (`axes`, `angle`) and fill (area over the moment ellipse's), for a component that
+ * fails the fill test but could be a circle whose inside the threshold lost in part: a circle
+ * printed with a dark outline and a grey fill that straddles the threshold (OpenCV's
+ * circles2.png) leaves its outline, broken where the outline is faint, so the inside joins the
+ * plate and is no hole. NOTFOUND unless the component covers at least 0.4 of its hull (that
+ * outline, 2 px wide at r = 6 px, covers 0.6): the edge fit then decides whether the hull's
+ * outline is an ellipse. Andrew's monotone chain (Andrew, IPL 9, 1979) over the rows' extreme
+ * pixel corners, which come sorted; area and moments by Green's theorem over the polygon. */
+static rigcal_status_t component_hull(rigcal_detector_t *d, size_t k, const rigcal_component_t *c,
+                                      double centre[2], double axes[2], double *angle,
+                                      double *fill)
+{
+    const int32_t y0 = c->bbox[1], rows = c->bbox[3] - c->bbox[1] + 1;
+    if (rows < 2 || !RESERVE(d, hull_rows, hull_rows_cap, 2 * (size_t)rows) ||
+        !RESERVE(d, hull_xy, hull_xy_cap, 2 * (4 * (size_t)rows + 4) + 2))
+        return RIGCAL_STATUS_NOMEM;
+    int32_t *xl = d->hull_rows, *xr = d->hull_rows + rows;
+    for (int32_t r = 0; r < rows; r++) {
+        xl[r] = INT32_MAX;
+        xr[r] = INT32_MIN;
+    }
+    /* The runs are in raster order: the first of row y0 by bisection. */
+    size_t lo = 0, hi = d->n_fg;
+    while (lo < hi) {
+        const size_t mid = lo + (hi - lo) / 2;
+        if (d->fg[mid].y < y0)
+            lo = mid + 1;
+        else
+            hi = mid;
+    }
+    for (size_t i = lo; i < d->n_fg && d->fg[i].y <= c->bbox[3]; i++) {
+        if (d->fg_label[i] != (int32_t)k)
+            continue;
+        const int32_t r = d->fg[i].y - y0;
+        xl[r] = d->fg[i].x0 < xl[r] ? d->fg[i].x0 : xl[r];
+        xr[r] = d->fg[i].x1 > xr[r] ? d->fg[i].x1 : xr[r];
+    }
+    /* Corner levels y0 - 1/2 .. y1 + 1/2: the leftmost and rightmost corner of the rows above
+     * and below, as (v, u) pairs sorted by v then u. */
+    double *pt = d->hull_xy;
+    size_t n = 0;
+    for (int32_t l = 0; l <= rows; l++) {
+        int32_t a = INT32_MAX, b = INT32_MIN;
+        for (int32_t r = l - 1; r <= l; r++)
+            if (r >= 0 && r < rows) {
+                a = xl[r] < a ? xl[r] : a;
+                b = xr[r] > b ? xr[r] : b;
+            }
+        if (a > b)
+            return RIGCAL_STATUS_NOTFOUND; /* a row without runs: not one 4-connected piece */
+        const double v = y0 + l - 0.5;
+        pt[2 * n] = v;
+        pt[2 * n + 1] = a - 0.5;
+        pt[2 * n + 2] = v;
+        pt[2 * n + 3] = b - 0.5;
+        n += 2;
+    }
+    double *h = pt + 2 * n;
+    size_t m = 0;
+#define HULL_CROSS(o, a, b)                                                                        \
+    (((a)[0] - (o)[0]) * ((b)[1] - (o)[1]) - ((a)[1] - (o)[1]) * ((b)[0] - (o)[0]))
+    for (size_t pass = 0; pass < 2; pass++) {
+        const size_t start = m;
+        for (size_t j = 0; j < n; j++) {
+            const double *q = pt + 2 * (pass ? n - 1 - j : j);
+            while (m >= start + 2 && HULL_CROSS(h + 2 * (m - 2), h + 2 * (m - 1), q) <= 0)
+                m--;
+            h[2 * m] = q[0];
+            h[2 * m + 1] = q[1];
+            m++;
+        }
+        m--; /* the last point of each chain starts the other */
+    }
+#undef HULL_CROSS
+    if (m < 3)
+        return RIGCAL_STATUS_NOTFOUND;
+    /* Green's theorem, with (v, u) as the polygon's coordinates. */
+    double A = 0, sv = 0, su = 0, svv = 0, suu = 0, suv = 0;
+    for (size_t j = 0; j < m; j++) {
+        const double *p0 = h + 2 * j, *p1 = h + 2 * ((j + 1) % m);
+        const double cr = p0[0] * p1[1] - p1[0] * p0[1];
+        A += cr;
+        sv += (p0[0] + p1[0]) * cr;
+        su += (p0[1] + p1[1]) * cr;
+        svv += (p0[0] * p0[0] + p0[0] * p1[0] + p1[0] * p1[0]) * cr;
+        suu += (p0[1] * p0[1] + p0[1] * p1[1] + p1[1] * p1[1]) * cr;
+        suv += (p0[0] * p1[1] + 2 * p0[0] * p0[1] + 2 * p1[0] * p1[1] + p1[0] * p0[1]) * cr;
+    }
+    A *= 0.5;
+    if (!(fabs(A) > 0) || c->area < 0.4 * fabs(A))
+        return RIGCAL_STATUS_NOTFOUND;
+    centre[1] = sv / (6 * A);
+    centre[0] = su / (6 * A);
+    const double mom[3] = {suu / (12 * A) - centre[0] * centre[0],
+                           suv / (24 * A) - centre[0] * centre[1],
+                           svv / (12 * A) - centre[1] * centre[1]};
+    moment_ellipse(axes, angle, mom);
+    *fill = fabs(A) / (M_PI * axes[0] * axes[1]);
+    return RIGCAL_STATUS_OK;
+}
+
 static rigcal_status_t make_blobs(rigcal_detector_t *d, const rigcal_image_t *im,
                                   filter_counts_t *fc, double *edges_ms)
 {
@@ -1004,24 +1114,40 @@ static rigcal_status_t make_blobs(rigcal_detector_t *d, const rigcal_image_t *im
             continue;
         }
         double axes[2], angle;
+        const double *seed = c->centroid;
         moment_ellipse(axes, &angle, c->moments);
         /* Filled area over the moment ellipse's: 1 for an ellipse, less for other shapes. */
-        const double fill = filled / (M_PI * axes[0] * axes[1]);
+        double fill = filled / (M_PI * axes[0] * axes[1]);
+        int hull = 0;
+        double hc[2];
+        if (fill < p->min_fill && axes[1] > 0 &&
+            component_hull(d, k, c, hc, axes, &angle, &fill) == RIGCAL_STATUS_OK) {
+            seed = hc;
+            hull = 1;
+        }
         if (!(axes[1] > 0) || axes[1] < p->min_axis_ratio * 0.8 * axes[0] || fill < p->min_fill ||
             fill > 1 / p->min_fill) {
             fc->rejected_fill++;
             continue;
         }
-        if (c->n_holes && c->hole_area > 0) {
-            /* Rough check that holes are small or one concentric hole (a ring). */
+        int ring_hole = 0;
+        if (!hull && c->n_holes && c->hole_area > 0) {
+            /* Holes are small, or one concentric hole (a ring), or speckle: a grey-filled circle
+             * with a dark outline (OpenCV's circles2.png) whose fill straddles the threshold has
+             * holes scattered over its inside, none over a tenth of the disc, the largest off
+             * the centre or under half of all hole pixels; its outline is the circle. */
             const double hole_frac = c->hole_area / filled;
             if (hole_frac > 0.02) {
                 const double dh = hypot(c->hole_centroid[0] - c->centroid[0],
                                         c->hole_centroid[1] - c->centroid[1]);
-                if (dh > 0.15 * axes[1] + 1) {
+                const int off = dh > 0.15 * axes[1] + 1;
+                const int speckle =
+                    hole_frac <= 0.1 && (off || 2 * c->hole_area < filled - c->area);
+                if (off && !speckle) {
                     fc->rejected_fill++;
                     continue;
                 }
+                ring_hole = !speckle;
             }
         }
         if (d->n_blobs >= (size_t)p->max_blobs)
@@ -1033,13 +1159,13 @@ static rigcal_status_t make_blobs(rigcal_detector_t *d, const rigcal_image_t *im
             return RIGCAL_STATUS_NOMEM;
         rigcal_blob_t *b = &d->blobs[d->n_blobs];
         memset(b, 0, sizeof *b);
-        if (!fit_boundary(d, b, d->blob_levels + 2 * d->n_blobs, im, c->centroid, axes, angle,
-                          !d->light, 0)) {
+        if (!fit_boundary(d, b, d->blob_levels + 2 * d->n_blobs, im, seed, axes, angle, !d->light,
+                          0)) {
             fc->rejected_fit++;
             continue;
         }
-        b->area_px = filled;
-        if (c->n_holes && c->hole_area / filled > 0.02) {
+        b->area_px = hull ? fill * M_PI * axes[0] * axes[1] : filled;
+        if (ring_hole) {
             /* Ring: the hole's edge is the inverse polarity. */
             double haxes[2], hangle;
             moment_ellipse(haxes, &hangle, c->hole_moments);

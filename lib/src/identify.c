@@ -659,6 +659,48 @@ static int lat_predict(double pred[2], double jac[4], ipatch_t *P, const ilat_t 
     return 0;
 }
 
+/* Predicts the image of lattice cell (ci, cj) as lat_predict does, by a quadratic in the lattice
+ * coordinates instead: u and v each a + b i + c j + d i^2 + e ij + f j^2, fitted by least squares
+ * to the labelled cells within the 5x5 window (the cell itself excluded). A lens bends the
+ * lattice's lines (OpenCV's circles7.png: second differences of 3-5 px along its rows at a 50 px
+ * spacing), which no homography follows over a window seen from one side, while a quadratic
+ * follows both the bend and, to second order, perspective. Needs 8 cells over 3 rows and 3
+ * columns of the window. Returns 0, or -1 when the window cannot determine it. */
+static int lat_predict_quad(double pred[2], ipatch_t *P, const ilat_t *L, const ictx_t *x, int ci,
+                            int cj)
+{
+    double ata[36] = {0}, bu[6] = {0}, bv[6] = {0};
+    size_t n = 0;
+    unsigned rows = 0, cols = 0;
+    for (int dj = -2; dj <= 2; dj++)
+        for (int di = -2; di <= 2; di++) {
+            if (!di && !dj)
+                continue;
+            icell_t *c = pcell(P, L, ci + di, cj + dj);
+            if (!c || c->blob < 0)
+                continue;
+            const double r[6] = {1, di, dj, di * di, di * dj, dj * dj};
+            for (int a = 0; a < 6; a++) {
+                for (int b = 0; b < 6; b++)
+                    ata[a * 6 + b] += r[a] * r[b];
+                bu[a] += r[a] * x->b[c->blob].c[0];
+                bv[a] += r[a] * x->b[c->blob].c[1];
+            }
+            rows |= 1u << (dj + 2);
+            cols |= 1u << (di + 2);
+            n++;
+        }
+    if (n < 8 || __builtin_popcount(rows) < 3 || __builtin_popcount(cols) < 3)
+        return -1;
+    double ata2[36];
+    memcpy(ata2, ata, sizeof ata);
+    if (ig_solve(ata, bu, 6) || ig_solve(ata2, bv, 6))
+        return -1;
+    pred[0] = bu[0];
+    pred[1] = bv[0];
+    return 0;
+}
+
 /* Predicted ellipse shape of a regular circle for the lattice Jacobian `jac`, and the shortest
  * image step between neighbours. */
 static void lat_shape(double e[3], double *spacing, const double jac[4], const ilat_t *L, double r)
@@ -814,10 +856,14 @@ static int patch_verify(ipatch_t *P, const ilat_t *L, const ictx_t *x, uint8_t *
             lat_shape(e, &sp, jac, L, x->r_reg);
             const iblob_t *b = &x->b[c->blob];
             /* with all neighbours known the prediction is good to noise: as tight as the
-             * point-set check (twice, for the ellipse-centre bias a local fit leaves) */
+             * point-set check (twice, for the ellipse-centre bias a local fit leaves), by the
+             * homography or, where a lens bends the lattice, by the quadratic */
             double rp = sqrt(sqrt(fmax(0.0, e[0] * e[2] - e[1] * e[1])));
             double tol = fmin(x->max_err * sp, fmax(FINAL_TOL_PX, 2.0 * FINAL_TOL * rp));
-            good = ig_len(b->c[0] - pred[0], b->c[1] - pred[1]) <= tol &&
+            double qp[2];
+            good = (ig_len(b->c[0] - pred[0], b->c[1] - pred[1]) <= tol ||
+                    (lat_predict_quad(qp, P, L, x, P->li[k], P->lj[k]) == 0 &&
+                     ig_len(b->c[0] - qp[0], b->c[1] - qp[1]) <= tol)) &&
                    blob_class(x, (size_t)c->blob, e, P->ink) == c->cls;
         }
         bad[k] = (uint8_t)!good;
