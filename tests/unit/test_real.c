@@ -43,9 +43,12 @@ typedef struct {
 
 static const rset_t sets[] = {
     /* OpenCV's own symmetric 7x7 photos: the whole grid in all 14 (checked by eye, also the
-     * misses circles2, 7, 10 and 11; still missed: circles2, whose grey-filled circles with dark
-     * outlines the threshold breaks up, and circles7, a strongly distorted view). Radius / pitch 0.25, measured: blob radius over
-     * nearest-neighbour distance is 0.25 head-on (circles1, circles12) */
+     * former misses circles2, 7, 10 and 11), all 14 found, measured. Labels checked in all 14:
+     * each centre within 2.1 px of the mean of its 4 lattice neighbours (spacings 17-77 px;
+     * the worst, 2.03 px, in circles7, strongly distorted), so no circle is a cell off; circles2
+     * (grey-filled circles with dark outlines, speckled and broken by the threshold) by eye too.
+     * Radius / pitch 0.25, measured: blob radius over nearest-neighbour distance is 0.25
+     * head-on (circles1, circles12) */
     {"opencv_testdata_circles_acircles/circles", NULL, "grid:7x7:1:0.25", LAB_NONE, NULL, 14, 14,
      -1},
     /* acircles1-3: OpenCV's perf-test size (7,13), the whole target in all three (checked by
