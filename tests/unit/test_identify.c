@@ -1169,6 +1169,69 @@ static void test_identify_ring_seen_as_dot_refused(void **state)
     rigcal_target_destroy(t);
 }
 
+/* Issue 3: a 7x7 grid seen head-on through a strong barrel lens and identified without a camera
+ * (OpenCV's circles7.png): centres and ellipses through u_d = c + (u - c)(1 + k1 r^2), r the
+ * distance to the lens centre c over f = 400 px, the grid mostly up and left of c, so that its
+ * lines bend as the photo's (the top row's middle 9 px above its ends' mean, the flattest circle
+ * 0.67 as wide as long): here 7-8.5 px and 0.66-0.68. Every circle is labelled, each by its
+ * own blob, in one of the grid's 4 turns. Before the lattice's verify used a quadratic, 42 and
+ * 41 of the 49 were kept and the view was not found. */
+static void test_identify_distorted_grid_issue3(void **state)
+{
+    (void)state;
+    rigcal_target_t *t = NULL;
+    assert_int_equal(rigcal_target_create_grid(&t, RIGCAL_TARGET_GRID, 7, 7, 20, 5),
+                     RIGCAL_STATUS_OK);
+    size_t n;
+    const rigcal_circle_t *c = rigcal_target_circles(t, &n);
+    assert_int_equal(n, 49);
+    /* k1, and the undistorted image of the grid's first circle */
+    const double views[2][3] = {{-0.2, 60, 40}, {-0.25, 100, 60}};
+    const double f = 400, cu = 330, cv = 250, scale = 2.8;
+    for (int w = 0; w < 2; w++) {
+        const double k1 = views[w][0];
+        rigcal_blob_t b[49];
+        rng_t rng = {7};
+        double flat = 1;
+        for (size_t k = 0; k < n; k++) {
+            const double u = views[w][1] + scale * c[k].x, v = views[w][2] + scale * c[k].y;
+            const double x = (u - cu) / f, y = (v - cv) / f, g = 1 + k1 * (x * x + y * y);
+            const double ctr[2] = {cu + f * x * g, cv + f * y * g};
+            /* the circle's image through the lens's Jacobian J: E = R^2 J J^T */
+            const double j[4] = {g + 2 * k1 * x * x, 2 * k1 * x * y, 2 * k1 * x * y,
+                                 g + 2 * k1 * y * y};
+            const double R2 = scale * c[k].radius * scale * c[k].radius;
+            const double e0 = R2 * (j[0] * j[0] + j[1] * j[1]),
+                         e1 = R2 * (j[0] * j[2] + j[1] * j[3]),
+                         e2 = R2 * (j[2] * j[2] + j[3] * j[3]);
+            const double tr = e0 + e2, root = sqrt((e0 - e2) * (e0 - e2) + 4 * e1 * e1);
+            const double ax[2] = {sqrt(0.5 * (tr + root)), sqrt(0.5 * (tr - root))};
+            make_blob(&b[k], &rng, ctr, ax, 0.5 * atan2(2 * e1, e0 - e2), 0.05, 0, 0.0);
+            flat = fmin(flat, ax[1] / ax[0]);
+        }
+        const double sag = 0.5 * (b[0].ellipse[1] + b[6].ellipse[1]) - b[3].ellipse[1];
+        assert_true(sag > 7 && sag < 8.6);
+        assert_true(flat > 0.65 && flat < 0.69);
+        int32_t lab[49];
+        rigcal_identify_result_t res;
+        assert_int_equal(rigcal_identify(lab, 49, &res, b, n, t, NULL), RIGCAL_STATUS_OK);
+        assert_true(res.complete);
+        int turn = -1;
+        for (int q = 0; q < 4 && turn < 0; q++) {
+            int ok = 1;
+            for (int32_t r = 0; r < 7 && ok; r++)
+                for (int32_t col = 0; col < 7 && ok; col++) {
+                    const int32_t rr = q == 0 ? r : q == 1 ? 6 - col : q == 2 ? 6 - r : col;
+                    const int32_t cc = q == 0 ? col : q == 1 ? r : q == 2 ? 6 - col : 6 - r;
+                    ok = lab[r * 7 + col] == rr * 7 + cc;
+                }
+            turn = ok ? q : -1;
+        }
+        assert_int_not_equal(turn, -1);
+    }
+    rigcal_target_destroy(t);
+}
+
 /* The workspace: the same labels as without one, call after call, and bad arguments. */
 static void test_identify_workspace_reused(void **state)
 {
@@ -1278,6 +1341,7 @@ int main(void)
         cmocka_unit_test(test_identify_origin_dot_partial),
         cmocka_unit_test(test_identify_continued_plate),
         cmocka_unit_test(test_identify_ring_seen_as_dot_refused),
+        cmocka_unit_test(test_identify_distorted_grid_issue3),
         cmocka_unit_test(test_identify_workspace_reused),
         cmocka_unit_test(test_identify_large_scenes),
         cmocka_unit_test(test_identify_random_cumcm2008),
