@@ -594,15 +594,13 @@ static icell_t *pcell(ipatch_t *P, const ilat_t *L, int i, int j)
     return &P->cell[(size_t)(j + L->ext) * (size_t)P->side + (size_t)(i + L->ext)];
 }
 
-/* Predicts the image of lattice cell (ci, cj) from labelled cells within a 5x5 window (a
- * homography with >= 5 of them, else an affine map with >= 3 non-collinear), excluding the cell
- * itself. `jac` receives d(u,v)/d(i,j). Returns 0, or -1 when the window is too thin. */
-static int lat_predict(double pred[2], double jac[4], ipatch_t *P, const ilat_t *L, const ictx_t *x,
-                       int ci, int cj)
+/* The labelled cells within the 5x5 window around lattice cell (ci, cj), the cell itself
+ * excluded, in raster order: their offsets (di, dj) in `src` and blob centres in `dst`. Returns
+ * their count. */
+static size_t lat_window(double src[24][2], double dst[24][2], ipatch_t *P, const ilat_t *L,
+                         const ictx_t *x, int ci, int cj)
 {
-    double src[25][2], dst[25][2];
     size_t n = 0;
-    double si = 0, sj = 0, sii = 0, sjj = 0, sij = 0;
     for (int dj = -2; dj <= 2; dj++)
         for (int di = -2; di <= 2; di++) {
             if (!di && !dj)
@@ -614,13 +612,27 @@ static int lat_predict(double pred[2], double jac[4], ipatch_t *P, const ilat_t 
             src[n][1] = dj;
             dst[n][0] = x->b[c->blob].c[0];
             dst[n][1] = x->b[c->blob].c[1];
-            si += di;
-            sj += dj;
-            sii += di * di;
-            sjj += dj * dj;
-            sij += di * dj;
             n++;
         }
+    return n;
+}
+
+/* Predicts the image of lattice cell (ci, cj) from labelled cells within a 5x5 window (a
+ * homography with >= 5 of them, else an affine map with >= 3 non-collinear), excluding the cell
+ * itself. `jac` receives d(u,v)/d(i,j). Returns 0, or -1 when the window is too thin. */
+static int lat_predict(double pred[2], double jac[4], ipatch_t *P, const ilat_t *L, const ictx_t *x,
+                       int ci, int cj)
+{
+    double src[24][2], dst[24][2];
+    const size_t n = lat_window(src, dst, P, L, x, ci, cj);
+    double si = 0, sj = 0, sii = 0, sjj = 0, sij = 0;
+    for (size_t k = 0; k < n; k++) {
+        si += src[k][0];
+        sj += src[k][1];
+        sii += src[k][0] * src[k][0];
+        sjj += src[k][1] * src[k][1];
+        sij += src[k][0] * src[k][1];
+    }
     if (n < 3)
         return -1;
     double mi = si / (double)n, mj = sj / (double)n;
@@ -669,27 +681,22 @@ static int lat_predict(double pred[2], double jac[4], ipatch_t *P, const ilat_t 
 static int lat_predict_quad(double pred[2], ipatch_t *P, const ilat_t *L, const ictx_t *x, int ci,
                             int cj)
 {
+    double src[24][2], dst[24][2];
+    const size_t n = lat_window(src, dst, P, L, x, ci, cj);
     double ata[36] = {0}, bu[6] = {0}, bv[6] = {0};
-    size_t n = 0;
     unsigned rows = 0, cols = 0;
-    for (int dj = -2; dj <= 2; dj++)
-        for (int di = -2; di <= 2; di++) {
-            if (!di && !dj)
-                continue;
-            icell_t *c = pcell(P, L, ci + di, cj + dj);
-            if (!c || c->blob < 0)
-                continue;
-            const double r[6] = {1, di, dj, di * di, di * dj, dj * dj};
-            for (int a = 0; a < 6; a++) {
-                for (int b = 0; b < 6; b++)
-                    ata[a * 6 + b] += r[a] * r[b];
-                bu[a] += r[a] * x->b[c->blob].c[0];
-                bv[a] += r[a] * x->b[c->blob].c[1];
-            }
-            rows |= 1u << (dj + 2);
-            cols |= 1u << (di + 2);
-            n++;
+    for (size_t k = 0; k < n; k++) {
+        const double di = src[k][0], dj = src[k][1];
+        const double r[6] = {1, di, dj, di * di, di * dj, dj * dj};
+        for (int a = 0; a < 6; a++) {
+            for (int b = 0; b < 6; b++)
+                ata[a * 6 + b] += r[a] * r[b];
+            bu[a] += r[a] * dst[k][0];
+            bv[a] += r[a] * dst[k][1];
         }
+        rows |= 1u << (int)(dj + 2);
+        cols |= 1u << (int)(di + 2);
+    }
     if (n < 8 || __builtin_popcount(rows) < 3 || __builtin_popcount(cols) < 3)
         return -1;
     double ata2[36];
