@@ -1005,7 +1005,9 @@ static rigcal_status_t component_hull(rigcal_detector_t *d, size_t k, const rigc
                                       double *fill)
 {
     const int32_t y0 = c->bbox[1], rows = c->bbox[3] - c->bbox[1] + 1;
-    if (rows < 2 || !RESERVE(d, hull_rows, hull_rows_cap, 2 * (size_t)rows) ||
+    if (rows < 2)
+        return RIGCAL_STATUS_NOTFOUND;
+    if (!RESERVE(d, hull_rows, hull_rows_cap, 2 * (size_t)rows) ||
         !RESERVE(d, hull_xy, hull_xy_cap, 2 * (4 * (size_t)rows + 4) + 2))
         return RIGCAL_STATUS_NOMEM;
     int32_t *xl = d->hull_rows, *xr = d->hull_rows + rows;
@@ -1120,10 +1122,12 @@ static rigcal_status_t make_blobs(rigcal_detector_t *d, const rigcal_image_t *im
         double fill = filled / (M_PI * axes[0] * axes[1]);
         int hull = 0;
         double hc[2];
-        if (fill < p->min_fill && axes[1] > 0 &&
-            component_hull(d, k, c, hc, axes, &angle, &fill) == RIGCAL_STATUS_OK) {
-            seed = hc;
-            hull = 1;
+        if (fill < p->min_fill && axes[1] > 0) {
+            const rigcal_status_t hs = component_hull(d, k, c, hc, axes, &angle, &fill);
+            if (hs == RIGCAL_STATUS_NOMEM)
+                return hs;
+            hull = hs == RIGCAL_STATUS_OK;
+            seed = hull ? hc : seed;
         }
         if (!(axes[1] > 0) || axes[1] < p->min_axis_ratio * 0.8 * axes[0] || fill < p->min_fill ||
             fill > 1 / p->min_fill) {
