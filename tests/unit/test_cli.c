@@ -396,9 +396,10 @@ static void test_cli_calibrate_bad_input_writes_no_file(void **state)
     remove(path);
 }
 
-/* A wide-angle lens (k1 -0.35) close up: without a lens model the bent lattice of two views
- * cannot be placed on the target; the re-detection identifies through the fitted lens and
- * uses every view. */
+/* A wide-angle lens (k1 -0.35) close up: the re-detection identifies through the fitted lens
+ * and uses every view. (Without a lens model the bent lattice of two views, w1 and w4, was not
+ * placed on the target until the lattice's verify also took a quadratic, issue 3: now the first
+ * fit has every view too, and round 1 re-detects them all through the lens.) */
 static void test_cli_calibrate_redetects_through_the_lens(void **state)
 {
     (void)state;
@@ -421,7 +422,8 @@ static void test_cli_calibrate_redetects_through_the_lens(void **state)
              dir);
     run(&r, args);
     assert_int_equal(r.status, 0);
-    assert_non_null(strstr(r.err, "skipped")); /* the first round could not use every view */
+    assert_non_null(strstr(r.err, "fitting brown5 to 6 views"));
+    assert_non_null(strstr(r.err, "round 1: 6 views"));
     char path[128];
     snprintf(path, sizeof path, "%s/cam.yaml", dir);
     rigcal_camera_t cam;
