@@ -594,6 +594,14 @@ static icell_t *pcell(ipatch_t *P, const ilat_t *L, int i, int j)
     return &P->cell[(size_t)(j + L->ext) * (size_t)P->side + (size_t)(i + L->ext)];
 }
 
+/* Solves a x = bu and a x = bv (n x n, n <= 6) in place; nonzero when singular. */
+static int solve_both(double *a, double *bu, double *bv, int n)
+{
+    double a2[36];
+    memcpy(a2, a, (size_t)(n * n) * sizeof *a);
+    return ig_solve(a, bu, n) || ig_solve(a2, bv, n);
+}
+
 /* The labelled cells within the 5x5 window around lattice cell (ci, cj), the cell itself
  * excluded, in raster order: their offsets (di, dj) in `src` and blob centres in `dst`. Returns
  * their count. */
@@ -658,9 +666,7 @@ static int lat_predict(double pred[2], double jac[4], ipatch_t *P, const ilat_t 
             bv[a] += r[a] * dst[k][1];
         }
     }
-    double ata2[9];
-    memcpy(ata2, ata, sizeof ata);
-    if (ig_solve(ata, bu, 3) || ig_solve(ata2, bv, 3))
+    if (solve_both(ata, bu, bv, 3))
         return -1;
     pred[0] = bu[2];
     pred[1] = bv[2];
@@ -684,7 +690,7 @@ static int lat_predict_quad(double pred[2], ipatch_t *P, const ilat_t *L, const 
     double src[24][2], dst[24][2];
     const size_t n = lat_window(src, dst, P, L, x, ci, cj);
     double ata[36] = {0}, bu[6] = {0}, bv[6] = {0};
-    unsigned rows = 0, cols = 0;
+    int rows[5] = {0}, cols[5] = {0};
     for (size_t k = 0; k < n; k++) {
         const double di = src[k][0], dj = src[k][1];
         const double r[6] = {1, di, dj, di * di, di * dj, dj * dj};
@@ -694,14 +700,11 @@ static int lat_predict_quad(double pred[2], ipatch_t *P, const ilat_t *L, const 
             bu[a] += r[a] * dst[k][0];
             bv[a] += r[a] * dst[k][1];
         }
-        rows |= 1u << (int)(dj + 2);
-        cols |= 1u << (int)(di + 2);
+        rows[(int)dj + 2] = 1;
+        cols[(int)di + 2] = 1;
     }
-    if (n < 8 || __builtin_popcount(rows) < 3 || __builtin_popcount(cols) < 3)
-        return -1;
-    double ata2[36];
-    memcpy(ata2, ata, sizeof ata);
-    if (ig_solve(ata, bu, 6) || ig_solve(ata2, bv, 6))
+    if (n < 8 || rows[0] + rows[1] + rows[2] + rows[3] + rows[4] < 3 ||
+        cols[0] + cols[1] + cols[2] + cols[3] + cols[4] < 3 || solve_both(ata, bu, bv, 6))
         return -1;
     pred[0] = bu[0];
     pred[1] = bv[0];
