@@ -594,15 +594,21 @@ static icell_t *pcell(ipatch_t *P, const ilat_t *L, int i, int j)
     return &P->cell[(size_t)(j + L->ext) * (size_t)P->side + (size_t)(i + L->ext)];
 }
 
-/* Predicts the image of lattice cell (ci, cj) from labelled cells within a 5x5 window (a
- * homography with >= 5 of them, else an affine map with >= 3 non-collinear), excluding the cell
- * itself. `jac` receives d(u,v)/d(i,j). Returns 0, or -1 when the window is too thin. */
-static int lat_predict(double pred[2], double jac[4], ipatch_t *P, const ilat_t *L, const ictx_t *x,
-                       int ci, int cj)
+/* Solves a x = bu and a x = bv (n x n, n <= 6) in place; nonzero when singular. */
+static int solve_both(double *a, double *bu, double *bv, int n)
 {
-    double src[25][2], dst[25][2];
+    double a2[36];
+    memcpy(a2, a, (size_t)(n * n) * sizeof *a);
+    return ig_solve(a, bu, n) || ig_solve(a2, bv, n);
+}
+
+/* The labelled cells within the 5x5 window around lattice cell (ci, cj), the cell itself
+ * excluded, in raster order: their offsets (di, dj) in `src` and blob centres in `dst`. Returns
+ * their count. */
+static size_t lat_window(double src[24][2], double dst[24][2], ipatch_t *P, const ilat_t *L,
+                         const ictx_t *x, int ci, int cj)
+{
     size_t n = 0;
-    double si = 0, sj = 0, sii = 0, sjj = 0, sij = 0;
     for (int dj = -2; dj <= 2; dj++)
         for (int di = -2; di <= 2; di++) {
             if (!di && !dj)
@@ -614,13 +620,27 @@ static int lat_predict(double pred[2], double jac[4], ipatch_t *P, const ilat_t 
             src[n][1] = dj;
             dst[n][0] = x->b[c->blob].c[0];
             dst[n][1] = x->b[c->blob].c[1];
-            si += di;
-            sj += dj;
-            sii += di * di;
-            sjj += dj * dj;
-            sij += di * dj;
             n++;
         }
+    return n;
+}
+
+/* Predicts the image of lattice cell (ci, cj) from labelled cells within a 5x5 window (a
+ * homography with >= 5 of them, else an affine map with >= 3 non-collinear), excluding the cell
+ * itself. `jac` receives d(u,v)/d(i,j). Returns 0, or -1 when the window is too thin. */
+static int lat_predict(double pred[2], double jac[4], ipatch_t *P, const ilat_t *L, const ictx_t *x,
+                       int ci, int cj)
+{
+    double src[24][2], dst[24][2];
+    const size_t n = lat_window(src, dst, P, L, x, ci, cj);
+    double si = 0, sj = 0, sii = 0, sjj = 0, sij = 0;
+    for (size_t k = 0; k < n; k++) {
+        si += src[k][0];
+        sj += src[k][1];
+        sii += src[k][0] * src[k][0];
+        sjj += src[k][1] * src[k][1];
+        sij += src[k][0] * src[k][1];
+    }
     if (n < 3)
         return -1;
     double mi = si / (double)n, mj = sj / (double)n;
@@ -646,9 +666,7 @@ static int lat_predict(double pred[2], double jac[4], ipatch_t *P, const ilat_t 
             bv[a] += r[a] * dst[k][1];
         }
     }
-    double ata2[9];
-    memcpy(ata2, ata, sizeof ata);
-    if (ig_solve(ata, bu, 3) || ig_solve(ata2, bv, 3))
+    if (solve_both(ata, bu, bv, 3))
         return -1;
     pred[0] = bu[2];
     pred[1] = bv[2];
@@ -656,6 +674,40 @@ static int lat_predict(double pred[2], double jac[4], ipatch_t *P, const ilat_t 
     jac[1] = bu[1];
     jac[2] = bv[0];
     jac[3] = bv[1];
+    return 0;
+}
+
+/* Predicts the image of lattice cell (ci, cj) as lat_predict does, by a quadratic in the lattice
+ * coordinates instead: u and v each a + b i + c j + d i^2 + e ij + f j^2, fitted by least squares
+ * to the labelled cells within the 5x5 window (the cell itself excluded). A lens bends the
+ * lattice's lines (OpenCV's circles7.png: second differences of 3-5 px along its rows at a 50 px
+ * spacing), which no homography follows over a window seen from one side, while a quadratic
+ * follows both the bend and, to second order, perspective. Needs 8 cells over 3 rows and 3
+ * columns of the window. Returns 0, or -1 when the window cannot determine it. */
+static int lat_predict_quad(double pred[2], ipatch_t *P, const ilat_t *L, const ictx_t *x, int ci,
+                            int cj)
+{
+    double src[24][2], dst[24][2];
+    const size_t n = lat_window(src, dst, P, L, x, ci, cj);
+    double ata[36] = {0}, bu[6] = {0}, bv[6] = {0};
+    int rows[5] = {0}, cols[5] = {0};
+    for (size_t k = 0; k < n; k++) {
+        const double di = src[k][0], dj = src[k][1];
+        const double r[6] = {1, di, dj, di * di, di * dj, dj * dj};
+        for (int a = 0; a < 6; a++) {
+            for (int b = 0; b < 6; b++)
+                ata[a * 6 + b] += r[a] * r[b];
+            bu[a] += r[a] * dst[k][0];
+            bv[a] += r[a] * dst[k][1];
+        }
+        rows[(int)dj + 2] = 1;
+        cols[(int)di + 2] = 1;
+    }
+    if (n < 8 || rows[0] + rows[1] + rows[2] + rows[3] + rows[4] < 3 ||
+        cols[0] + cols[1] + cols[2] + cols[3] + cols[4] < 3 || solve_both(ata, bu, bv, 6))
+        return -1;
+    pred[0] = bu[0];
+    pred[1] = bv[0];
     return 0;
 }
 
@@ -814,10 +866,14 @@ static int patch_verify(ipatch_t *P, const ilat_t *L, const ictx_t *x, uint8_t *
             lat_shape(e, &sp, jac, L, x->r_reg);
             const iblob_t *b = &x->b[c->blob];
             /* with all neighbours known the prediction is good to noise: as tight as the
-             * point-set check (twice, for the ellipse-centre bias a local fit leaves) */
+             * point-set check (twice, for the ellipse-centre bias a local fit leaves), by the
+             * homography or, where a lens bends the lattice, by the quadratic */
             double rp = sqrt(sqrt(fmax(0.0, e[0] * e[2] - e[1] * e[1])));
             double tol = fmin(x->max_err * sp, fmax(FINAL_TOL_PX, 2.0 * FINAL_TOL * rp));
-            good = ig_len(b->c[0] - pred[0], b->c[1] - pred[1]) <= tol &&
+            double qp[2];
+            good = (ig_len(b->c[0] - pred[0], b->c[1] - pred[1]) <= tol ||
+                    (lat_predict_quad(qp, P, L, x, P->li[k], P->lj[k]) == 0 &&
+                     ig_len(b->c[0] - qp[0], b->c[1] - qp[1]) <= tol)) &&
                    blob_class(x, (size_t)c->blob, e, P->ink) == c->cls;
         }
         bad[k] = (uint8_t)!good;
