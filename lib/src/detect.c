@@ -87,6 +87,7 @@ struct rigcal_detector {
     float profiles[MAX_EDGE_POINTS * EDGE_MAX_SAMPLES];
     int32_t *blob_of_circle;
     double *centres, *targets, *conics, *ncentres;
+    double *ecentres; /* the ellipse centres in the conics' coordinates (true-centre start) */
     int32_t *which;
     size_t circles_cap;
     int32_t gw, gh; /* tile grid of the last threshold */
@@ -188,11 +189,12 @@ rigcal_status_t rigcal_detector_create(rigcal_detector_t **out, const rigcal_tar
     d->which = malloc(n_circles * sizeof *d->which);
     d->centres = malloc(2 * n_circles * sizeof *d->centres);
     d->ncentres = malloc(2 * n_circles * sizeof *d->ncentres);
+    d->ecentres = malloc(2 * n_circles * sizeof *d->ecentres);
     d->targets = malloc(2 * n_circles * sizeof *d->targets);
     d->conics = malloc(6 * n_circles * sizeof *d->conics);
     d->lens_scratch = malloc(10 * n_circles * sizeof *d->lens_scratch);
-    if (!d->blob_of_circle || !d->which || !d->centres || !d->ncentres || !d->targets ||
-        !d->conics || !d->lens_scratch ||
+    if (!d->blob_of_circle || !d->which || !d->centres || !d->ncentres || !d->ecentres ||
+        !d->targets || !d->conics || !d->lens_scratch ||
         rigcal_identify_workspace_create(&d->identify_ws) != RIGCAL_STATUS_OK) {
         rigcal_detector_destroy(d);
         return RIGCAL_STATUS_NOMEM;
@@ -231,6 +233,7 @@ void rigcal_detector_destroy(rigcal_detector_t *d)
     free(d->which);
     free(d->centres);
     free(d->ncentres);
+    free(d->ecentres);
     free(d->targets);
     free(d->conics);
     free(d);
@@ -1166,6 +1169,65 @@ static rigcal_status_t normalised_conic(rigcal_detector_t *d, double conic[6], d
     return RIGCAL_STATUS_OK;
 }
 
+/* The conic, centred on `centre`, of the shape that the homography `h` (target mm -> the conics'
+ * coordinates) gives circle `c`: H^-T C H^-1 (Hartley & Zisserman, Multiple View Geometry, 2nd
+ * ed., result 2.13), translated. The intensity model's outline of a blob whose minor axis is a
+ * blur sigma or two is off by tenths of a pixel (the model's edges are straight steps, which such
+ * a blob's overlapping edges are not), and the pole of the vanishing line scales with the
+ * conic's axes squared; the homography of all the circles gives the shape to a part in 1e4. 0 if
+ * the shape is no ellipse. */
+static int conic_of_homography(double conic[6], const double h[9], const rigcal_circle_t *c,
+                               const double centre[2])
+{
+    const double det = h[0] * (h[4] * h[8] - h[5] * h[7]) - h[1] * (h[3] * h[8] - h[5] * h[6]) +
+                       h[2] * (h[3] * h[7] - h[4] * h[6]);
+    if (!(fabs(det) > 0))
+        return 0;
+    /* hi = adj(H) / det; the conic's scale does not matter. */
+    const double hi[9] = {h[4] * h[8] - h[5] * h[7], h[2] * h[7] - h[1] * h[8],
+                          h[1] * h[5] - h[2] * h[4], h[5] * h[6] - h[3] * h[8],
+                          h[0] * h[8] - h[2] * h[6], h[2] * h[3] - h[0] * h[5],
+                          h[3] * h[7] - h[4] * h[6], h[1] * h[6] - h[0] * h[7],
+                          h[0] * h[4] - h[1] * h[3]};
+    const double x = c->x, y = c->y;
+    const double cc[9] = {1, 0, -x, 0, 1, -y, -x, -y, x * x + y * y - c->radius * c->radius};
+    double t[9], q[9];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            t[3 * i + j] = 0;
+            for (int l = 0; l < 3; l++)
+                t[3 * i + j] += cc[3 * i + l] * hi[3 * l + j];
+        }
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            q[3 * i + j] = 0;
+            for (int l = 0; l < 3; l++)
+                q[3 * i + j] += hi[3 * l + i] * t[3 * l + j];
+        }
+    const double a11 = q[0], a12 = q[1], a22 = q[4], b1 = q[2], b2 = q[5];
+    const double da = a11 * a22 - a12 * a12;
+    if (!(da > 0))
+        return 0;
+    const double u0 = -(a22 * b1 - a12 * b2) / da, v0 = -(a11 * b2 - a12 * b1) / da;
+    const double f0 = q[8] + b1 * u0 + b2 * v0;
+    if (!(f0 * a11 < 0))
+        return 0;
+    const double cx = centre[0], cy = centre[1];
+    const double k[6] = {a11,
+                         2 * a12,
+                         a22,
+                         -2 * (a11 * cx + a12 * cy),
+                         -2 * (a12 * cx + a22 * cy),
+                         a11 * cx * cx + 2 * a12 * cx * cy + a22 * cy * cy + f0};
+    double n2 = 0;
+    for (int i = 0; i < 6; i++)
+        n2 += k[i] * k[i];
+    const double inv = 1 / sqrt(n2);
+    for (int i = 0; i < 6; i++)
+        conic[i] = k[i] * inv;
+    return 1;
+}
+
 /* Stage 6 with a camera: the blobs identified in the lens's undistorted pinhole image, the
  * labels checked there (detect_lens_labels_ok); when they fail the check, or nothing is
  * identified, the blobs are identified in the image as without a camera. */
@@ -1335,10 +1397,28 @@ rigcal_status_t rigcal_detect(rigcal_detect_point_t *points, size_t capacity,
             memcpy(d->ncentres, d->centres, 2 * m * sizeof *d->centres);
         }
         int32_t iters = 0;
-        if (ok && rigcal_detect_true_centres(d->ncentres, result->homography, &iters, d->conics,
-                                             d->targets, m,
-                                             p->centre_tolerance_px / (camera ? camera->fx : 1.0),
-                                             p->centre_max_iterations) == RIGCAL_STATUS_OK) {
+        const double tol = p->centre_tolerance_px / (camera ? camera->fx : 1.0);
+        if (ok)
+            memcpy(d->ecentres, d->ncentres, 2 * m * sizeof *d->ncentres);
+        ok = ok && rigcal_detect_true_centres(d->ncentres, result->homography, &iters, d->conics,
+                                              d->targets, m, tol,
+                                              p->centre_max_iterations) == RIGCAL_STATUS_OK;
+        /* The intensity model's blobs again, with the outlines' shapes from that homography. */
+        int reshaped = 0;
+        for (size_t j = 0; ok && j < m; j++)
+            if (d->blob_area[d->blob_of_circle[d->which[j]]] &&
+                conic_of_homography(d->conics + 6 * j, result->homography,
+                                    &circles[d->which[j]], d->ecentres + 2 * j))
+                reshaped = 1;
+        if (reshaped) {
+            int32_t it2 = 0;
+            memcpy(d->ncentres, d->ecentres, 2 * m * sizeof *d->ncentres);
+            ok = rigcal_detect_true_centres(d->ncentres, result->homography, &it2, d->conics,
+                                            d->targets, m, tol,
+                                            p->centre_max_iterations) == RIGCAL_STATUS_OK;
+            iters += it2;
+        }
+        if (ok) {
             S->centre_iterations = iters;
             result->homography_normalised = camera != NULL;
             corrected = 1;

@@ -120,6 +120,11 @@ static void make_pose(double rt[6], const rigcal_target_info_t *info, double til
 typedef struct {
     double *ex, *ey; /* errors, px */
     size_t n;
+    /* Printed as "cov rms" and "bound rms" (centre errors only): the RMS of the points' reported
+     * standard deviations (cov), and of the noise bound of a blurred edge (worst_t's crb) at the
+     * frame's noise. */
+    double var_sum; /* sum of the points' reported variances (trace of cov), px^2 */
+    double crb_sum; /* sum of the squared noise bounds, px^2 */
 } errs_t;
 
 static void errs_add(errs_t *e, double dx, double dy)
@@ -159,8 +164,13 @@ static void errs_print(const char *label, const errs_t *e)
     }
     qsort(d, e->n, sizeof *d, cmp_double);
     const double p99 = d[(size_t)floor(0.99 * (double)(e->n - 1))];
-    printf("  %-26s n=%6zu  rms %.4f  p99 %.4f  max %.4f  bias (%+.4f, %+.4f) px\n", label, e->n,
+    printf("  %-26s n=%6zu  rms %.4f  p99 %.4f  max %.4f  bias (%+.4f, %+.4f) px", label, e->n,
            sqrt(s2 / (double)e->n), p99, mx, bx / (double)e->n, by / (double)e->n);
+    if (e->var_sum > 0)
+        printf("  cov rms %.4f", sqrt(e->var_sum / (double)e->n));
+    if (e->crb_sum > 0)
+        printf("  bound rms %.4f", sqrt(e->crb_sum / (double)e->n));
+    printf("\n");
     free(d);
 }
 
@@ -446,12 +456,19 @@ static int run_set(const set_t *s, int set_index, int truth_match, acc_t *acc)
                 continue;
             }
             acc->found_points++;
+            size_t nb = 0;
+            const rigcal_blob_t *blobs = rigcal_detector_blobs(det, &nb);
+            const rigcal_blob_t *bl =
+                p->blob >= 0 && (size_t)p->blob < nb ? &blobs[p->blob] : NULL;
+            const double a = p->axes[0], b = p->axes[1];
+            const double perim = M_PI * (3 * (a + b) - sqrt((3 * a + b) * (a + 3 * b)));
+            const double sb = sqrt(rp.blur * rp.blur + 1.0 / 12);
+            const double c = bl ? fabs(bl->contrast) : 190;
+            const double crb = sqrt(8 * sqrt(M_PI) * sb * rp.noise * rp.noise / (c * c * perim));
             errs_add(&acc->centre, dx, dy);
+            acc->centre.var_sum += p->cov[0] + p->cov[3];
+            acc->centre.crb_sum += crb * crb;
             if (want_worst > 0) {
-                size_t nb = 0;
-                const rigcal_blob_t *blobs = rigcal_detector_blobs(det, &nb);
-                const rigcal_blob_t *bl = p->blob >= 0 && (size_t)p->blob < nb ? &blobs[p->blob]
-                                                                                : NULL;
                 /* Nearest other outline: centre distance less both major semi-axes (a lower
                  * bound on the gap between the outlines). */
                 double gap = 1e9;
@@ -460,14 +477,10 @@ static int run_set(const set_t *s, int set_index, int truth_match, acc_t *acc)
                         gap = fmin(gap, hypot(pts[q].ellipse[0] - p->ellipse[0],
                                               pts[q].ellipse[1] - p->ellipse[1]) -
                                             p->axes[0] - pts[q].axes[0]);
-                const double a = p->axes[0], b = p->axes[1];
-                const double perim = M_PI * (3 * (a + b) - sqrt((3 * a + b) * (a + 3 * b)));
-                const double sb = sqrt(rp.blur * rp.blur + 1.0 / 12);
-                const double c = bl ? fabs(bl->contrast) : 190;
                 worst_t w = {hypot(dx, dy),
                                    dx,
                                    dy,
-                                   sqrt(8 * sqrt(M_PI) * sb * rp.noise * rp.noise / (c * c * perim)),
+                                   crb,
                                    p->ellipse[0] - t->ellipse[0],
                                    p->ellipse[1] - t->ellipse[1],
                                    0,
@@ -497,14 +510,16 @@ static int run_set(const set_t *s, int set_index, int truth_match, acc_t *acc)
             const double ex = p->ellipse[0] - t->centre[0], ey = p->ellipse[1] - t->centre[1];
             errs_add(&acc->ellipse, ex, ey);
             const double r = sqrt(p->axes[0] * p->axes[1]);
-            for (int b = 0; b < 4; b++) {
-                if (tilt_deg >= tilt_edges[b] && tilt_deg < tilt_edges[b + 1]) {
-                    errs_add(&acc->by_tilt[b], dx, dy);
-                    errs_add(&acc->by_tilt_e[b], ex, ey);
+            for (int q = 0; q < 4; q++) {
+                if (tilt_deg >= tilt_edges[q] && tilt_deg < tilt_edges[q + 1]) {
+                    errs_add(&acc->by_tilt[q], dx, dy);
+                    errs_add(&acc->by_tilt_e[q], ex, ey);
                 }
-                if (r >= size_edges[b] && r < size_edges[b + 1]) {
-                    errs_add(&acc->by_size[b], dx, dy);
-                    errs_add(&acc->by_size_e[b], ex, ey);
+                if (r >= size_edges[q] && r < size_edges[q + 1]) {
+                    errs_add(&acc->by_size[q], dx, dy);
+                    acc->by_size[q].var_sum += p->cov[0] + p->cov[3];
+                    acc->by_size[q].crb_sum += crb * crb;
+                    errs_add(&acc->by_size_e[q], ex, ey);
                 }
             }
         }
@@ -719,6 +734,7 @@ int main(int argc, char **argv)
                     "  --worst N      list the N (<= %d) worst centres over all sets run, with\n"
                     "                 their circle's and frame's parameters\n"
                     "  --set NAME     only the accuracy sets whose name contains NAME\n"
+                    "                 (=NAME: only the set named NAME)\n"
                     "  --frame N      only frame N of each set (the same scene as in a full run)\n"
                     "  --noise-scale X  the sets' noise times X (0: systematic errors alone;\n"
                     "                 the poses and other parameters stay the same)\n"
@@ -748,7 +764,8 @@ int main(int argc, char **argv)
         set_names[i] = sets[i].name;
     for (size_t i = 0; !timing_only && i < sizeof sets / sizeof sets[0]; i++) {
         acc_t a;
-        if (only && !strstr(sets[i].name, only))
+        if (only &&
+            (only[0] == '=' ? strcmp(sets[i].name, only + 1) : !strstr(sets[i].name, only)))
             continue;
         if (run_set(&sets[i], (int)i, truth_match, &a) != 0) {
             rc = 1;
