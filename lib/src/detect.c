@@ -1095,6 +1095,39 @@ static void append_reason(char *buf, size_t cap, const char *text)
 #define AREA_MAX_MINOR_PX 4.5 /* and at least up to this minor semi-axis, whatever the blur */
 #define AREA_MAX_RADIUS 16.0
 
+/* Blobs of mean radius under AREA_CROWDED_RADIUS px whose outline comes within this many blur
+ * sigmas plus AREA_CROWDED_PX of another blob's get the intensity model too, whatever their
+ * minor axis: the model leaves out the neighbour's blurred edge (detect_fit_area's mask), which
+ * the edge strips of so small a blob take in. */
+#define AREA_CROWDED_RADIUS 10.0
+#define AREA_CROWDED_SIGMAS 3.0
+#define AREA_CROWDED_PX 3.0
+
+/* Radius of blob `b`'s ellipse in the direction (dx, dy). */
+static double radius_along(const rigcal_blob_t *b, double dx, double dy)
+{
+    const double n = hypot(dx, dy), c = cos(b->angle), s = sin(b->angle);
+    const double u = (c * dx + s * dy) / n, v = (-s * dx + c * dy) / n;
+    return b->axes[0] * b->axes[1] / hypot(b->axes[1] * u, b->axes[0] * v);
+}
+
+/* Whether another blob's outline comes within `reach` px of blob `bi`'s, along the line between
+ * their centres. */
+static int near_outline(const rigcal_detector_t *d, size_t bi, double reach)
+{
+    const rigcal_blob_t *b = &d->blobs[bi];
+    for (size_t k = 0; k < d->n_blobs; k++) {
+        const rigcal_blob_t *o = &d->blobs[k];
+        const double dx = o->ellipse[0] - b->ellipse[0], dy = o->ellipse[1] - b->ellipse[1];
+        const double dist = hypot(dx, dy);
+        if (k == bi || dist - b->axes[0] - o->axes[0] > reach || !(dist > 0))
+            continue;
+        if (dist - radius_along(b, dx, dy) - radius_along(o, dx, dy) < reach)
+            return 1;
+    }
+    return 0;
+}
+
 /* The ellipse of blob `bi` refined by the blurred-ellipse intensity model (detect_fit_area); the
  * edge fit stands if that fails. On rendered frames with no noise, the model's fit over the whole
  * pixel neighbourhood removes most of the strips' systematic error on small and narrow blobs
@@ -1104,8 +1137,10 @@ static rigcal_status_t refine_blob(rigcal_detector_t *d, const rigcal_image_t *i
     rigcal_blob_t *b = &d->blobs[bi];
     const double *lv = d->blob_levels + 2 * bi;
     if (b->ring || !(lv[1] > 0) ||
-        b->axes[1] > fmax(AREA_MAX_MINOR_SIGMAS * lv[1], AREA_MAX_MINOR_PX) ||
-        sqrt(b->axes[0] * b->axes[1]) > AREA_MAX_RADIUS)
+        ((b->axes[1] > fmax(AREA_MAX_MINOR_SIGMAS * lv[1], AREA_MAX_MINOR_PX) ||
+          sqrt(b->axes[0] * b->axes[1]) > AREA_MAX_RADIUS) &&
+         !(sqrt(b->axes[0] * b->axes[1]) < AREA_CROWDED_RADIUS &&
+           near_outline(d, bi, AREA_CROWDED_SIGMAS * lv[1] + AREA_CROWDED_PX))))
         return RIGCAL_STATUS_OK;
     area_fit_t af;
     if (detect_fit_area(&af, d->area_mask, sizeof d->area_mask, im, b->ellipse, b->axes, b->angle,

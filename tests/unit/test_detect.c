@@ -644,6 +644,39 @@ static void test_detect_edges_illumination_gradient(void **state)
     assert_true(hypot(mean[0], mean[1]) < 0.003);
 }
 
+/* Small circles close together (cumcm2008's A and B: 5-6.5 px circles 2.5-3.3 px apart, blur
+ * 1.3 px), no noise: the edge strips of each take in the other's blurred edge, which the intensity
+ * model masks out. RMS over these 30 circles: 0.0078 px by the edge strips, 0.0045 px by the
+ * model. */
+static void test_detect_small_crowded_circles(void **state)
+{
+    (void)state;
+    double s2 = 0;
+    size_t n = 0;
+    for (int v = 0; v < 6; v++) {
+        rigcal_render_params_t rp;
+        rigcal_render_params_init(&rp);
+        rp.blur = 1.3;
+        scene_t s;
+        scene_render_with(&s, "cumcm2008", 1024, 768, 1577, 10 + 8 * v, 0.5 + 1.1 * v,
+                          0.02 * v - 0.05, 0.04 - 0.015 * v, 1577 * 12 / (5.0 + 0.3 * v), &rp);
+        rigcal_detector_t *det = truth_detector(&s);
+        rigcal_detect_point_t pts[8];
+        rigcal_detect_result_t res;
+        assert_int_equal(rigcal_detect(pts, 8, &res, det, &s.image, NULL, NULL), RIGCAL_STATUS_OK);
+        assert_int_equal(res.outcome, RIGCAL_DETECT_FOUND);
+        for (size_t j = 0; j < res.n_points; j++) {
+            const rigcal_render_truth_point_t *t = truth_of(&s, pts[j].id);
+            const double dx = pts[j].centre[0] - t->centre[0], dy = pts[j].centre[1] - t->centre[1];
+            s2 += dx * dx + dy * dy;
+            n++;
+        }
+        rigcal_detector_destroy(det);
+        scene_free(&s);
+    }
+    assert_true(sqrt(s2 / (double)n) < 0.006);
+}
+
 /* With a distorting lens and the camera given, centres are corrected in undistorted
  * coordinates and projected back. */
 static void test_detect_true_centre_distorted(void **state)
@@ -1062,6 +1095,7 @@ int main(void)
         cmocka_unit_test(test_detect_true_centre_distorted),
         cmocka_unit_test(test_detect_edges_small_sharp_circles),
         cmocka_unit_test(test_detect_edges_illumination_gradient),
+        cmocka_unit_test(test_detect_small_crowded_circles),
         cmocka_unit_test(test_detect_cumcm2008_identified),
         cmocka_unit_test(test_detect_grey16),
         cmocka_unit_test(test_detect_through_lens_wide_angle),
