@@ -1119,10 +1119,10 @@ static int near_outline(const rigcal_detector_t *d, size_t bi, double reach)
     for (size_t k = 0; k < d->n_blobs; k++) {
         const rigcal_blob_t *o = &d->blobs[k];
         const double dx = o->ellipse[0] - b->ellipse[0], dy = o->ellipse[1] - b->ellipse[1];
-        const double dist = hypot(dx, dy);
-        if (k == bi || dist - b->axes[0] - o->axes[0] > reach || !(dist > 0))
+        const double far = b->axes[0] + o->axes[0] + reach, d2 = dx * dx + dy * dy;
+        if (k == bi || !(d2 > 0) || d2 > far * far)
             continue;
-        if (dist - radius_along(b, dx, dy) - radius_along(o, dx, dy) < reach)
+        if (sqrt(d2) - radius_along(b, dx, dy) - radius_along(o, dx, dy) < reach)
             return 1;
     }
     return 0;

@@ -9,9 +9,13 @@
 /* Parameters: centre, semi-axes, angle; paper level, contrast, blur sigma; illumination slope. */
 enum { P_CX, P_CY, P_A, P_B, P_PHI, P_PAPER, P_CON, P_S, P_GX, P_GY, NP };
 
-/* Standard normal CDF of -t and density at t. */
+/* Standard normal CDF of -t and density at t (both under 1e-14 beyond t = 8: the paper). */
 static inline void phi_pair(double t, double *cdf_neg, double *pdf)
 {
+    if (t > 8) {
+        *cdf_neg = *pdf = 0;
+        return;
+    }
     *cdf_neg = 0.5 * erfc(t * M_SQRT1_2);
     *pdf = 0.3989422804014327 * exp(-0.5 * t * t);
 }
@@ -169,6 +173,12 @@ static rigcal_status_t accumulate(normal_t *ne, const double p[NP], const window
     return RIGCAL_STATUS_OK;
 }
 
+/* The window reaches this many mean radii of paper beyond the edge's 3 blur sigmas: the
+ * illumination slope, odd like the centre, is then fixed by the paper rather than by the edge
+ * (bench_detect --no-timing, r 0-10 px bin RMS: agrid 11x4 0.0101 -> 0.0098, cumcm2008 distorted
+ * 0.0100 -> 0.0097). */
+#define PAPER_RADII 0.5
+
 static void window_at(window_t *win, const double p[NP]) /* keeps the mask */
 {
     win->cx = p[P_CX];
@@ -177,7 +187,7 @@ static void window_at(window_t *win, const double p[NP]) /* keeps the mask */
     win->b = p[P_B];
     win->cs = cos(p[P_PHI]);
     win->sn = sin(p[P_PHI]);
-    win->w = 3 * p[P_S] + 0.5;
+    win->w = 3 * p[P_S] + 0.5 + PAPER_RADII * sqrt(p[P_A] * p[P_B]);
 }
 
 /* Marks the mask's pixels within 3 blur + 1 px of anything foreign: a pixel more than 1 px

@@ -65,14 +65,14 @@ typedef struct {
 } area_fit_t;
 
 /* The ellipse of a blob refined by a blurred-ellipse intensity model fitted (Gauss-Newton) to the
- * pixels within about 3 blur sigmas of its outline: grey = (1 + g . (x - x0)) (paper - contrast
- * Phi(-d(x) / blur)), d the signed distance to the ellipse. Seeded by an edge fit (centre, axes,
- * angle) and its levels (`paper` grey level outside, `contrast` paper minus inside, negative for
- * light blobs; `blur` sigma). Pixels within 3 blur + 1 px of anything foreign (a neighbour's or
- * the plate edge's ink beyond the outline) are left out, with their mirror images through the
- * centre; `mask` (room for `mask_cap` bytes) is the workspace for that. RANGE if the window
- * leaves the image or the mask, NOTFOUND for too few pixels, NOCONVERGE / DEGENERATE if the fit
- * fails (the seed then stands). */
+ * pixels within about 3 blur sigmas of its outline and half a mean radius of paper beyond:
+ * grey = (1 + g . (x - x0)) (paper - contrast Phi(-d(x) / blur)), d the signed distance to the
+ * ellipse. Seeded by an edge fit (centre, axes, angle) and its levels (`paper` grey level outside,
+ * `contrast` paper minus inside, negative for light blobs; `blur` sigma). Pixels within 3 blur +
+ * 1 px of anything foreign (a neighbour's or the plate edge's ink beyond the outline) are left
+ * out, with their mirror images through the centre; `mask` (room for `mask_cap` bytes) is the
+ * workspace for that. RANGE if the window leaves the image or the mask, NOTFOUND for too few
+ * pixels, NOCONVERGE / DEGENERATE if the fit fails (the seed then stands). */
 #define AREA_MASK_MAX 16384
 rigcal_status_t detect_fit_area(area_fit_t *out, uint8_t *mask, size_t mask_cap,
                                 const rigcal_image_t *image, const double centre[2],
