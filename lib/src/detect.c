@@ -1204,6 +1204,14 @@ static rigcal_status_t normalised_conic(rigcal_detector_t *d, double conic[6], d
     return RIGCAL_STATUS_OK;
 }
 
+/* out = a b (3 x 3, row-major). */
+static void mat3_mul(double out[9], const double a[9], const double b[9])
+{
+    for (int i = 0; i < 9; i++)
+        out[i] = a[i / 3 * 3] * b[i % 3] + a[i / 3 * 3 + 1] * b[3 + i % 3] +
+                 a[i / 3 * 3 + 2] * b[6 + i % 3];
+}
+
 /* The conic, centred on `centre`, of the shape that the homography `h` (target mm -> the conics'
  * coordinates) gives circle `c`: H^-T C H^-1 (Hartley & Zisserman, Multiple View Geometry, 2nd
  * ed., result 2.13), translated. The intensity model's outline of a blob whose minor axis is a
@@ -1226,19 +1234,12 @@ static int conic_of_homography(double conic[6], const double h[9], const rigcal_
                           h[0] * h[4] - h[1] * h[3]};
     const double x = c->x, y = c->y;
     const double cc[9] = {1, 0, -x, 0, 1, -y, -x, -y, x * x + y * y - c->radius * c->radius};
-    double t[9], q[9];
+    double hit[9], t[9], q[9];
     for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) {
-            t[3 * i + j] = 0;
-            for (int l = 0; l < 3; l++)
-                t[3 * i + j] += cc[3 * i + l] * hi[3 * l + j];
-        }
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) {
-            q[3 * i + j] = 0;
-            for (int l = 0; l < 3; l++)
-                q[3 * i + j] += hi[3 * l + i] * t[3 * l + j];
-        }
+        for (int j = 0; j < 3; j++)
+            hit[3 * i + j] = hi[3 * j + i];
+    mat3_mul(t, cc, hi);
+    mat3_mul(q, hit, t);
     const double a11 = q[0], a12 = q[1], a22 = q[4], b1 = q[2], b2 = q[5];
     const double da = a11 * a22 - a12 * a12;
     if (!(da > 0))

@@ -574,38 +574,44 @@ static void test_detect_true_centre_tilted_view(void **state)
     scene_free(&s);
 }
 
+/* Adds the scene's true-centre errors (every circle found, identified by the renderer's truth)
+ * to sums: squared error, dx, dy, count. */
+static void scene_centre_errors(double sums[4], scene_t *s)
+{
+    rigcal_detector_t *det = truth_detector(s);
+    rigcal_detect_point_t pts[64];
+    rigcal_detect_result_t res;
+    assert_int_equal(rigcal_detect(pts, 64, &res, det, &s->image, NULL, NULL), RIGCAL_STATUS_OK);
+    assert_int_equal(res.outcome, RIGCAL_DETECT_FOUND);
+    for (size_t j = 0; j < res.n_points; j++) {
+        const rigcal_render_truth_point_t *t = truth_of(s, pts[j].id);
+        const double dx = pts[j].centre[0] - t->centre[0], dy = pts[j].centre[1] - t->centre[1];
+        sums[0] += dx * dx + dy * dy;
+        sums[1] += dx;
+        sums[2] += dy;
+        sums[3] += 1;
+    }
+    rigcal_detector_destroy(det);
+}
+
 /* RMS and mean of the true-centre error over the circles of a few rendered views of an asymmetric
  * grid (44 circles of radius r_px each), identified by the renderer's truth. */
 static void grid_centre_error(double *rms, double mean[2], double r_px, double tilt_deg,
                               const rigcal_render_params_t *rp0, int views)
 {
-    double s2 = 0, sx = 0, sy = 0;
-    size_t n = 0;
+    double sums[4] = {0, 0, 0, 0};
     for (int v = 0; v < views; v++) {
         rigcal_render_params_t rp = *rp0;
         rp.seed = (uint64_t)v + 1;
         scene_t s;
         scene_render_with(&s, "agrid:11x4:20:6", 1280, 960, 1100, tilt_deg, 0.7 + 1.9 * v, 0.03 * v,
                           -0.02 * v, 1100 * 6 / r_px, &rp);
-        rigcal_detector_t *det = truth_detector(&s);
-        rigcal_detect_point_t pts[44];
-        rigcal_detect_result_t res;
-        assert_int_equal(rigcal_detect(pts, 44, &res, det, &s.image, NULL, NULL), RIGCAL_STATUS_OK);
-        assert_int_equal(res.outcome, RIGCAL_DETECT_FOUND);
-        for (size_t j = 0; j < res.n_points; j++) {
-            const rigcal_render_truth_point_t *t = truth_of(&s, pts[j].id);
-            const double dx = pts[j].centre[0] - t->centre[0], dy = pts[j].centre[1] - t->centre[1];
-            s2 += dx * dx + dy * dy;
-            sx += dx;
-            sy += dy;
-            n++;
-        }
-        rigcal_detector_destroy(det);
+        scene_centre_errors(sums, &s);
         scene_free(&s);
     }
-    *rms = sqrt(s2 / (double)n);
-    mean[0] = sx / (double)n;
-    mean[1] = sy / (double)n;
+    *rms = sqrt(sums[0] / sums[3]);
+    mean[0] = sums[1] / sums[3];
+    mean[1] = sums[2] / sums[3];
 }
 
 /* Small circles with sharp edges (blur 0.5 px, r = 5 px, no noise): the mid-level crossing of
@@ -651,8 +657,7 @@ static void test_detect_edges_illumination_gradient(void **state)
 static void test_detect_small_crowded_circles(void **state)
 {
     (void)state;
-    double s2 = 0;
-    size_t n = 0;
+    double sums[4] = {0, 0, 0, 0};
     for (int v = 0; v < 6; v++) {
         rigcal_render_params_t rp;
         rigcal_render_params_init(&rp);
@@ -660,21 +665,10 @@ static void test_detect_small_crowded_circles(void **state)
         scene_t s;
         scene_render_with(&s, "cumcm2008", 1024, 768, 1577, 10 + 8 * v, 0.5 + 1.1 * v,
                           0.02 * v - 0.05, 0.04 - 0.015 * v, 1577 * 12 / (5.0 + 0.3 * v), &rp);
-        rigcal_detector_t *det = truth_detector(&s);
-        rigcal_detect_point_t pts[8];
-        rigcal_detect_result_t res;
-        assert_int_equal(rigcal_detect(pts, 8, &res, det, &s.image, NULL, NULL), RIGCAL_STATUS_OK);
-        assert_int_equal(res.outcome, RIGCAL_DETECT_FOUND);
-        for (size_t j = 0; j < res.n_points; j++) {
-            const rigcal_render_truth_point_t *t = truth_of(&s, pts[j].id);
-            const double dx = pts[j].centre[0] - t->centre[0], dy = pts[j].centre[1] - t->centre[1];
-            s2 += dx * dx + dy * dy;
-            n++;
-        }
-        rigcal_detector_destroy(det);
+        scene_centre_errors(sums, &s);
         scene_free(&s);
     }
-    assert_true(sqrt(s2 / (double)n) < 0.006);
+    assert_true(sqrt(sums[0] / sums[3]) < 0.006);
 }
 
 /* With a distorting lens and the camera given, centres are corrected in undistorted
