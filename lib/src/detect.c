@@ -76,8 +76,8 @@ struct rigcal_detector {
     size_t blob_comp_cap;
     double *blob_levels; /* per blob: plate grey level at its centre, edge blur sigma */
     size_t blob_levels_cap;
-    uint8_t *blob_area; /* per blob: ellipse refined by the intensity model */
-    size_t blob_area_cap;
+    uint8_t *blob_fit; /* per blob: how its ellipse was fitted, BLOB_FIT_* bits */
+    size_t blob_fit_cap;
     uint8_t area_mask[AREA_MASK_MAX]; /* detect_fit_area's workspace */
     double edges[2 * MAX_EDGE_POINTS];
     double edge_w[MAX_EDGE_POINTS]; /* each edge point's relative precision */
@@ -226,7 +226,7 @@ void rigcal_detector_destroy(rigcal_detector_t *d)
     free(d->lens_scratch);
     free(d->blob_comp);
     free(d->blob_levels);
-    free(d->blob_area);
+    free(d->blob_fit);
     free(d->blob_of_circle);
     free(d->which);
     free(d->centres);
@@ -922,13 +922,19 @@ static void moment_ellipse(double axes[2], double *angle, const double m[3])
     *angle = 0.5 * atan2(2 * m[1], df);
 }
 
+/* blob_fit bits: the ellipse was refined by the intensity model (refine_blob); its edges came
+ * with the crowded rays (fit_boundary). */
+#define BLOB_FIT_AREA 1u
+#define BLOB_FIT_CROWDED 2u
+
 /* Edges + conic fit of one ellipse-like boundary; 1 if it is a good ellipse. The residual limit
  * relative to size uses `r_rel` px (0: the fitted ellipse's own radius; a ring's hole passes its
- * outline's, as the print's texture is that of the whole disc). `refine`: as detect_edges_impl. */
+ * outline's, as the print's texture is that of the whole disc). `refine`, `crowded` and
+ * `n_crowded`: as detect_edges_impl. */
 static int fit_boundary_once(rigcal_detector_t *d, rigcal_blob_t *blob, double levels[2],
                              const rigcal_image_t *im, const double centre[2],
                              const double axes[2], double angle, int32_t dark_inside, double r_rel,
-                             int32_t refine)
+                             int32_t refine, int32_t crowded, size_t *n_crowded)
 {
     size_t n = 0;
     double contrast = 0;
@@ -936,7 +942,8 @@ static int fit_boundary_once(rigcal_detector_t *d, rigcal_blob_t *blob, double l
      * (detect_edges_impl), so the rays need only cross the outline near-normally; a second cast
      * from a first fit moves the centres by under 0.002 px RMS on rendered frames. */
     if (detect_edges_impl(d->edges, MAX_EDGE_POINTS, &n, &contrast, d->profiles, im, centre, axes,
-                          angle, dark_inside, 0, refine, d->edge_w, levels) != RIGCAL_STATUS_OK ||
+                          angle, dark_inside, 0, refine, crowded, n_crowded, d->edge_w,
+                          levels) != RIGCAL_STATUS_OK ||
         n < 6 || detect_fit_conic_weighted(blob, d->edges, refine ? d->edge_w : NULL, n) !=
                      RIGCAL_STATUS_OK)
         return 0;
@@ -955,13 +962,29 @@ static int fit_boundary_once(rigcal_detector_t *d, rigcal_blob_t *blob, double l
 /* fit_boundary_once with the blurred-edge model, else with the mid-level crossings alone: an
  * edge that is no blurred step (a camera's sharpening halo, a circle printed with a dark outline,
  * JPEG ringing) misleads the model's per-pixel fit, while its mid-level crossing still lies on
- * the outline (OpenCV's and ValidationBoof's photos). */
+ * the outline (OpenCV's and ValidationBoof's photos). Both first without the rays that see a
+ * neighbour's ink; when those left too few edge points, both again with them (a circle among
+ * close neighbours: a hexagonal lattice's gaps are 0.4 of the radius, so most of its rays reach
+ * one of its six neighbours within the window; each is then cut at its plate maximum, where a
+ * neighbour 3 px away at a blur sigma of 1 px adds under 0.1% of the contrast to the edge).
+ * Returns 0 (no good ellipse), 1, or 2 when the crowded rays were needed. */
 static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, double levels[2],
                         const rigcal_image_t *im, const double centre[2], const double axes[2],
                         double angle, int32_t dark_inside, double r_rel)
 {
-    return fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel, 1) ||
-           fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel, 0);
+    size_t n_crowded = 0;
+    if (fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel, 1, 0,
+                          &n_crowded) ||
+        fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel, 0, 0, NULL))
+        return 1;
+    if (n_crowded == 0)
+        return 0;
+    return fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel, 1, 1,
+                             NULL) ||
+                   fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel,
+                                     0, 1, NULL)
+               ? 2
+               : 0;
 }
 
 /* Whether a ring blob's hole, whose edges could not be fitted, has the outline's shape: the
@@ -1029,12 +1052,13 @@ static rigcal_status_t make_blobs(rigcal_detector_t *d, const rigcal_image_t *im
         if (!RESERVE(d, blobs, blobs_cap, d->n_blobs + 1) ||
             !RESERVE(d, blob_comp, blob_comp_cap, d->n_blobs + 1) ||
             !RESERVE(d, blob_levels, blob_levels_cap, 2 * (d->n_blobs + 1)) ||
-            !RESERVE(d, blob_area, blob_area_cap, d->n_blobs + 1))
+            !RESERVE(d, blob_fit, blob_fit_cap, d->n_blobs + 1))
             return RIGCAL_STATUS_NOMEM;
         rigcal_blob_t *b = &d->blobs[d->n_blobs];
         memset(b, 0, sizeof *b);
-        if (!fit_boundary(d, b, d->blob_levels + 2 * d->n_blobs, im, c->centroid, axes, angle,
-                          !d->light, 0)) {
+        const int fitted = fit_boundary(d, b, d->blob_levels + 2 * d->n_blobs, im, c->centroid,
+                                        axes, angle, !d->light, 0);
+        if (!fitted) {
             fc->rejected_fit++;
             continue;
         }
@@ -1066,7 +1090,7 @@ static rigcal_status_t make_blobs(rigcal_detector_t *d, const rigcal_image_t *im
             }
         }
         d->blob_comp[d->n_blobs] = (int32_t)k;
-        d->blob_area[d->n_blobs] = 0;
+        d->blob_fit[d->n_blobs] = fitted == 2 ? BLOB_FIT_CROWDED : 0;
         d->n_blobs++;
     }
     *edges_ms = now_ms() - t0;
@@ -1119,7 +1143,7 @@ static rigcal_status_t refine_blob(rigcal_detector_t *d, const rigcal_image_t *i
     b->angle = af.angle;
     memcpy(b->cov, af.cov, sizeof b->cov);
     detect_conic_of_ellipse(b->conic, b->ellipse, b->axes, b->angle);
-    d->blob_area[bi] = 1;
+    d->blob_fit[bi] |= BLOB_FIT_AREA;
     return RIGCAL_STATUS_OK;
 }
 
@@ -1130,7 +1154,8 @@ static rigcal_status_t normalised_conic(rigcal_detector_t *d, double conic[6], d
 {
     size_t n = 0;
     rigcal_status_t st = RIGCAL_STATUS_OK;
-    if (d->blob_area[b - d->blobs]) {
+    const unsigned fit = d->blob_fit[b - d->blobs];
+    if (fit & BLOB_FIT_AREA) {
         /* The intensity model's ellipse: points along it (no edges to re-measure). */
         n = 64;
         const double cs = cos(b->angle), sn = sin(b->angle);
@@ -1143,7 +1168,8 @@ static rigcal_status_t normalised_conic(rigcal_detector_t *d, double conic[6], d
         }
     } else {
         st = detect_edges_impl(d->edges, MAX_EDGE_POINTS, &n, NULL, d->profiles, im, b->ellipse,
-                               b->axes, b->angle, !d->light, 0, 1, d->edge_w, NULL);
+                               b->axes, b->angle, !d->light, 0, 1, (fit & BLOB_FIT_CROWDED) != 0,
+                               NULL, d->edge_w, NULL);
         if (st != RIGCAL_STATUS_OK)
             return st;
     }
@@ -1303,7 +1329,7 @@ rigcal_status_t rigcal_detect(rigcal_detect_point_t *points, size_t capacity,
     /* Identified circles in target order; validate the identifier's indices. */
     for (size_t k = 0; k < n_circles; k++) {
         const int32_t bi = d->blob_of_circle[k];
-        if (bi >= 0 && (size_t)bi < d->n_blobs && !d->blob_area[bi] &&
+        if (bi >= 0 && (size_t)bi < d->n_blobs && !(d->blob_fit[bi] & BLOB_FIT_AREA) &&
             (st = refine_blob(d, image, (size_t)bi)) != RIGCAL_STATUS_OK)
             return st;
     }

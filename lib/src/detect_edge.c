@@ -140,8 +140,9 @@ static void levels(double *ink, double *paper, int *k_ink, int *k_paper, const f
 /* A neighbouring circle's ink in the outer part of the profile: after its highest sample the
  * profile falls again by more than 10% of the local range (noise of a few grey levels does not
  * reach that; a neighbour within the window falls by ~50%). Its blurred tail would pull the mid
- * level crossing towards it, so such rays are dropped. */
-static int contaminated(const float *v, int ns, int k_edge)
+ * level crossing towards it, so such rays are dropped unless the caller asks for them
+ * (detect_edges_impl's `crowded`). `k_peak` receives the index of that highest sample. */
+static int contaminated(int *k_peak, const float *v, int ns, int k_edge)
 {
     int k_hi = k_edge;
     float hi = v[k_edge], lo = v[0];
@@ -155,6 +156,7 @@ static int contaminated(const float *v, int ns, int k_edge)
     float after = hi;
     for (int k = k_hi + 1; k < ns; k++)
         after = v[k] < after ? v[k] : after;
+    *k_peak = k_hi;
     return hi - after > 0.1f * (hi - lo);
 }
 
@@ -276,7 +278,7 @@ rigcal_status_t rigcal_detect_edges(double *points_xy, size_t capacity, size_t *
     if (!ws)
         return RIGCAL_STATUS_NOMEM;
     rigcal_status_t st = detect_edges_impl(points_xy, capacity, count, contrast, ws, image, centre,
-                                           axes, angle, dark_inside, search_px, 1, NULL, NULL);
+                                           axes, angle, dark_inside, search_px, 1, 0, NULL, NULL, NULL);
     free(ws);
     return st;
 }
@@ -294,7 +296,8 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
                                   double *contrast, float *ws, const rigcal_image_t *image,
                                   const double centre[2], const double axes[2], double angle,
                                   int32_t dark_inside, double search_px, int32_t refine,
-                                  double *weights, double levels_out[2])
+                                  int32_t crowded, size_t *n_crowded, double *weights,
+                                  double levels_out[2])
 {
     const double a = axes[0], b = axes[1];
     const double cphi = cos(angle), sphi = sin(angle);
@@ -321,6 +324,8 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
      * illumination gradient across the blob without the per-ray noise. */
     double mi[9] = {0}, mp[9] = {0}, ri[3] = {0}, rp[3] = {0};
     size_t n_ok = 0;
+    if (n_crowded)
+        *n_crowded = 0;
     ray_iter_t it;
     ray_iter_start(&it, n_rays);
     for (size_t i = 0; i < n_rays; i++) {
@@ -329,9 +334,21 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
         ray_iter_next(&it, &cti, &sti);
         ray_t r;
         ray_at(&r, centre, a, b, cphi, sphi, cti, sti);
-        if (!profile(v, ns, image, &r, -w_in, sign) || contaminated(v, ns, k_edge)) {
+        int k_peak = 0;
+        if (!profile(v, ns, image, &r, -w_in, sign)) {
             v[0] = NAN;
             continue;
+        }
+        if (contaminated(&k_peak, v, ns, k_edge)) {
+            if (!crowded) {
+                if (n_crowded)
+                    (*n_crowded)++;
+                v[0] = NAN;
+                continue;
+            }
+            /* The profile ends at its plate maximum: the neighbour's ink beyond is cut off. */
+            for (int k = k_peak + 1; k < ns; k++)
+                v[k] = v[k_peak];
         }
         double ink, paper;
         int k_ink, k_paper;

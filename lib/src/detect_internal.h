@@ -17,14 +17,18 @@ size_t edge_ray_count(const double axes[2], size_t capacity);
 
 /* rigcal_detect_edges without its argument checks (the pipeline has checked the image once);
  * `ws` holds edge_ray_count() * EDGE_MAX_SAMPLES floats of workspace. `refine` zero: the mid
- * level crossings alone (a rough outline), else refined by the blurred-edge model. `weights` (may
- * be NULL; room for `capacity`) receives each point's relative precision (the inverse variance of
- * its offset along the ray up to a common factor, normalised to mean 1). */
+ * level crossings alone (a rough outline), else refined by the blurred-edge model. `crowded`
+ * zero: rays with a neighbouring circle's ink in their window are dropped (as
+ * rigcal_detect_edges does) and counted in `n_crowded` (may be NULL); nonzero: they are used,
+ * each profile cut at its plate maximum before that ink. `weights` (may be NULL; room for
+ * `capacity`) receives each point's relative precision (the inverse variance of its offset along
+ * the ray up to a common factor, normalised to mean 1). */
 rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *count,
                                   double *contrast, float *ws, const rigcal_image_t *image,
                                   const double centre[2], const double axes[2], double angle,
                                   int32_t dark_inside, double search_px, int32_t refine,
-                                  double *weights, double levels_out[2]);
+                                  int32_t crowded, size_t *n_crowded, double *weights,
+                                  double levels_out[2]);
 
 /* rigcal_detect_fit_conic with a weight per point (`weights`: n positive values, e.g. the inverse
  * variances of the points up to a common factor, mean 1; NULL: all 1) in the geometric refinement:

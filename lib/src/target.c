@@ -23,7 +23,8 @@
  *                 y = row * p * sin(60 deg) - (rows - 1) * p * sin(60 deg) / 2
  *               so the layout is centred on the origin and p (centerDistance) is the distance
  *               between nearest neighbours, in a row and between rows. Ids follow BoofCV's
- *               layout order, so id k is BoofCV's k-th layout point.
+ *               layout order, so id k is BoofCV's k-th layout point. BoofCV's y is up on
+ *               the print (front_z +1).
  */
 
 #define MAX_CIRCLES 100000
@@ -762,7 +763,8 @@ static rigcal_status_t build_grid(rigcal_target_t **out, rigcal_target_error_t *
     info.cols = cols;
     info.pitch = pitch;
     info.radius = radius;
-    info.front_z = -1;
+    /* BoofCV's hexagonal layout has y up on the print (see rigcal_target_create_grid) */
+    info.front_z = layout == RIGCAL_TARGET_HEXAGONAL ? 1 : -1;
     info.plate[0] = lo_x - pitch;
     info.plate[1] = lo_y - pitch;
     info.plate[2] = hi_x + pitch;

@@ -57,8 +57,10 @@ typedef struct {
     /* The side of the plate that carries the print, as the sign of target-frame z: a camera
      * sees the print (not its mirror image) when its centre has z * front_z > 0 in target
      * coordinates. -1 for grids and target files (OpenCV's convention: x right, y down on the
-     * print, z into the plate); +1 for cumcm2008, whose figure has y up. Identification rejects
-     * mirror-image views; the target file may set it with `face +z` or `face -z`. */
+     * print, z into the plate); +1 for cumcm2008, whose figure has y up, and for hexagonal grids
+     * (BoofCV's frame: its renderer draws row 0 at the bottom of the page, so y is up on the
+     * print). Identification rejects mirror-image views; the target file may set it with
+     * `face +z` or `face -z`. */
     int32_t front_z;
     /* Nonzero: the listed circles are a sub-grid of a larger print whose lattice of regular
      * circles continues beyond them (a dot plate larger than the view, e.g. DICe's, which is
@@ -97,7 +99,7 @@ RIGCAL_API rigcal_status_t rigcal_target_create(rigcal_target_t **out, rigcal_ta
 RIGCAL_API rigcal_status_t rigcal_target_create_builtin(rigcal_target_t **out, const char *name);
 
 /* A lattice target of rows x cols sites, circles of `radius` and lattice `pitch` (mm), front_z
- * -1; its name is the canonical spec ("grid:7x7:25:7.5").
+ * -1 (HEXAGONAL: +1); its name is the canonical spec ("grid:7x7:25:7.5").
  * GRID: circle (row, col) at (col * pitch, row * pitch), id = row * cols + col.
  * ASYMMETRIC: OpenCV's asymmetric layout, ((2 col + row mod 2) * pitch, row * pitch), id = row *
  *   cols + col; rows = OpenCV patternSize.height, cols = patternSize.width.
@@ -107,6 +109,10 @@ RIGCAL_API rigcal_status_t rigcal_target_create_builtin(rigcal_target_t **out, c
  *   origin,  x = col * pitch / 2 - (cols - 1) * pitch / 4,
  *            y = row * pitch * sin 60deg - (rows - 1) * pitch * sin 60deg / 2,
  *   so every nearest-neighbour distance is `pitch`; ids in BoofCV's layout order (row-major).
+ *   These are BoofCV's own target coordinates, whose y is up on the print (BoofCV's renderer
+ *   puts row 0 at the bottom of the page), hence front_z +1: with an even row count the lattice
+ *   is not its own mirror image, and in the y-down frame of the other grids a real print would be
+ *   taken for a mirror view.
  * INVAL for a non-lattice layout, rows or cols < 1, more than 100000 circles, a non-positive
  * pitch or radius, or neighbours that touch (2 radius >= pitch; ASYMMETRIC: >= sqrt 2 pitch). */
 RIGCAL_API rigcal_status_t rigcal_target_create_grid(rigcal_target_t **out,
