@@ -129,7 +129,7 @@ void rigcal_detect_params_init(rigcal_detect_params_t *p)
     p->light_blobs = -1;
     p->min_contrast = 30;
     p->min_radius_px = 2;
-    p->max_radius_px = 250;
+    p->max_radius_px = 320;
     p->min_axis_ratio = 0.2;
     p->min_fill = 0.85;
     p->max_residual_px = 0.3;

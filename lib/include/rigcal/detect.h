@@ -237,7 +237,9 @@ typedef struct {
     double min_contrast;
     double min_radius_px;   /* smallest circle image (geometric mean of semi-axes), default 2 (a
                                4 px circle seen at 75 degrees) */
-    double max_radius_px;   /* largest, default 250 */
+    /* largest, default 320: the reach of stage 1's contrast neighbourhood (256-320 px), within
+     * which a disc's ink is kept whole (a 12 Mpx phone close-up images circles of r = 250-300) */
+    double max_radius_px;
     double min_axis_ratio;  /* smallest minor/major axis ratio (0.2 ~ 78 deg tilt), default 0.2 */
     double min_fill;        /* smallest blob area / moment-ellipse area, default 0.85 */
     double max_residual_px; /* largest RMS edge distance to the fitted conic, default 0.3 */
