@@ -278,7 +278,8 @@ rigcal_status_t rigcal_detect_edges(double *points_xy, size_t capacity, size_t *
     if (!ws)
         return RIGCAL_STATUS_NOMEM;
     rigcal_status_t st = detect_edges_impl(points_xy, capacity, count, contrast, ws, image, centre,
-                                           axes, angle, dark_inside, search_px, 1, 0, NULL, NULL, NULL);
+                                           axes, angle, dark_inside, search_px, 1, 0, NULL, NULL,
+                                           NULL);
     free(ws);
     return st;
 }

@@ -56,25 +56,40 @@ static const rset_t sets[] = {
     {"boofcv_sony_hx5v_circle_regular", NULL, "grid:8x10:25:7.5", LAB_NONE, NULL, 6, 6, -1},
     {"boofcv_sony_hx5v_circle_asym", NULL, "agrid:5x4:30:10", LAB_CENTRES, "labels_validationboof",
      9, 9, -1},
-    /* whole in image01 (checked by eye); the other misses not yet looked at: no count required */
-    {"boofcv_sony_hx5v_circle_hexagonal", NULL, "hex:24x28:1.2:0.5", LAB_NONE, NULL, 7, -1, -1},
+    /* All 7 show the whole 24x28 lattice (checked by eye; each has all 336 circles in view, the
+     * nearest to the border those of image02's first column, x ~ 15 px): all found. */
+    {"boofcv_sony_hx5v_circle_hexagonal", NULL, "hex:24x28:1.2:0.5", LAB_NONE, NULL, 7, 7, -1},
     /* the whole target in all 4 (the miss, image04, checked by eye) */
     {"validationboof_circle_detection_labeled/asym_distant", NULL, "agrid:5x4:30:10", LAB_CENTRES,
      NULL, 4, 4, -1},
-    /* close-ups: not every miss looked at yet: no count required. The hand labels are clicks
+    /* Close-ups; all 6 show the whole target (checked by eye). Missed: image01 (19 of 20: the
+     * right circle of the second row, at (2538, 1076) px, has specular glare on its glossy ink
+     * that bites its threshold component, fill 0.82 < min_fill 0.85) and image04 (a lattice of
+     * 19, position ambiguous: one circle lost, not yet looked into). The hand labels are clicks
      * off by up to 26 px on these r ~150 px circles (image01's circle 18: our centre at the
      * middle of the ellipse by eye, the label 24 px right of it), so the RMS is mostly theirs */
     {"validationboof_circle_detection_labeled/asym_large", NULL, "agrid:5x4:30:10", LAB_CENTRES,
-     NULL, 6, -1, -1},
+     NULL, 6, 4, -1},
     /* all found */
     {"validationboof_circle_detection_labeled/regular_distant", NULL, "grid:4x3:60:20",
      LAB_ELLIPSES, NULL, 5, 5, -1},
-    /* fisheye (image00) and close-up (image01) show the whole target (checked by eye); the
-     * other misses not yet looked at: no count required */
+    /* A circular fisheye (about 180 degrees in 320x360): all 5 show the whole grid (checked by
+     * eye; all 12 circles are fitted as blobs in each), none is identified. Without a lens model
+     * the lattice is grown by predicting each cell from its neighbours (affine / homography), and
+     * the fisheye's compression towards the rim breaks those predictions on this small grid
+     * (image00's outer column: size 0.68-0.80 of the predicted, tolerance 0.18; anisotropy
+     * 1.4-1.6, tolerance 1.3). A user must give the lens (--camera), and rigcal's models
+     * (pinhole, brown5, rational8) cannot describe this lens: it needs a fisheye model. */
     {"validationboof_circle_detection_labeled/regular_fisheye", NULL, "grid:4x3:60:20",
-     LAB_ELLIPSES, NULL, 5, -1, -1},
+     LAB_ELLIPSES, NULL, 5, 0, -1},
+    /* All 7 show the whole grid (checked by eye: 01, 02, 03, 07 close-ups with r ~ 150-350 px
+     * circles, 04, 05, 06 distant). Found: image02. Missed: image01 and image03, specular glare
+     * on the glossy ink of the upper circles splits their threshold components (fill 0.76 and
+     * 0.83 < min_fill 0.85 in image01; image03's largest circles, r ~ 350 px by eye, also exceed
+     * max_radius_px); image04-07, a lattice of 11 of 12 that is then position ambiguous (one
+     * circle lost, not yet looked into). */
     {"validationboof_circle_detection_labeled/regular_large", NULL, "grid:4x3:60:20", LAB_ELLIPSES,
-     NULL, 7, -1, -1},
+     NULL, 7, 1, -1},
     /* 2.png has the origin dot on the image border (a partial view): no count required */
     {"rct_modified_circlegrid_10x10/images", NULL, "@rosi_modified_circlegrid_10x10.txt", LAB_NONE,
      NULL, 15, -1, -1},

@@ -196,6 +196,10 @@ static void test_target_hexagonal_matches_boofcv(void **state)
     rigcal_target_info_t info;
     rigcal_target_get_info(&info, t);
     assert_int_equal(info.layout, RIGCAL_TARGET_HEXAGONAL);
+    /* BoofCV's y is up on the print (its renderer draws row 0 at the bottom of the page); with
+     * 24 rows the lattice is not its own mirror image, so y down would make every real print a
+     * mirror view (shared/real/boofcv_sony_hx5v_circle_hexagonal: 0 of 7 found) */
+    assert_int_equal(info.front_z, 1);
     assert_true(fabs(info.plate[0] - (-width / 2 - d)) < 1e-12);
     assert_true(fabs(info.plate[3] - (height / 2 + d)) < 1e-12);
     rigcal_target_destroy(t);
