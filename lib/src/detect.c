@@ -46,6 +46,7 @@ struct rigcal_detector {
     rigcal_detect_params_t params;
     const rigcal_target_t *target;
     int32_t light; /* polarity from params or target */
+    int32_t crowded; /* crowded edge rays as a fallback (params' crowded_edges or target) */
     /* Threshold workspace: per tile. */
     int32_t *tmin, *tmax, *thr, *tdist;
     size_t tmin_cap, tmax_cap, thr_cap, tdist_cap;
@@ -136,6 +137,7 @@ void rigcal_detect_params_init(rigcal_detect_params_t *p)
     p->max_residual_rel = 0.015;
     p->border_margin_px = 2;
     p->max_blobs = 4096;
+    p->crowded_edges = -1;
     p->centre_tolerance_px = 1e-6;
     p->centre_max_iterations = 10;
     p->true_centre = 1;
@@ -150,8 +152,24 @@ static int params_ok(const rigcal_detect_params_t *p)
            p->min_fill > 0 && p->min_fill <= 1 && p->max_residual_px > 0 &&
            isfinite(p->max_residual_px) && p->max_residual_rel >= 0 &&
            isfinite(p->max_residual_rel) && p->border_margin_px >= 0 &&
-           isfinite(p->border_margin_px) && p->max_blobs > 0 && p->centre_tolerance_px >= 0 &&
+           isfinite(p->border_margin_px) && p->max_blobs > 0 && p->crowded_edges >= -1 &&
+           p->crowded_edges <= 1 && p->centre_tolerance_px >= 0 &&
            isfinite(p->centre_tolerance_px) && p->centre_max_iterations >= 0;
+}
+
+/* Whether some two of the target's circles are closer than one radius of the smaller (edge to
+ * edge): a lattice packed so tightly that most edge rays of a circle reach a neighbour's ink. */
+static int32_t target_is_crowded(const rigcal_target_t *target)
+{
+    size_t n = 0;
+    const rigcal_circle_t *c = rigcal_target_circles(target, &n);
+    for (size_t i = 0; i < n; i++)
+        for (size_t j = i + 1; j < n; j++) {
+            const double gap = hypot(c[i].x - c[j].x, c[i].y - c[j].y) - c[i].radius - c[j].radius;
+            if (gap < fmin(c[i].radius, c[j].radius))
+                return 1;
+        }
+    return 0;
 }
 
 rigcal_status_t rigcal_detector_create(rigcal_detector_t **out, const rigcal_target_t *target,
@@ -183,6 +201,7 @@ rigcal_status_t rigcal_detector_create(rigcal_detector_t **out, const rigcal_tar
     d->params = p;
     d->target = target;
     d->light = p.light_blobs >= 0 ? p.light_blobs : (info.light_on_dark != 0);
+    d->crowded = p.crowded_edges >= 0 ? p.crowded_edges : target_is_crowded(target);
     d->circles_cap = n_circles;
     d->blob_of_circle = malloc(n_circles * sizeof *d->blob_of_circle);
     d->which = malloc(n_circles * sizeof *d->which);
@@ -963,7 +982,8 @@ static int fit_boundary_once(rigcal_detector_t *d, rigcal_blob_t *blob, double l
  * edge that is no blurred step (a camera's sharpening halo, a circle printed with a dark outline,
  * JPEG ringing) misleads the model's per-pixel fit, while its mid-level crossing still lies on
  * the outline (OpenCV's and ValidationBoof's photos). Both first without the rays that see a
- * neighbour's ink; when those left too few edge points, both again with them (a circle among
+ * neighbour's ink; when those left too few edge points and the params or the target allow it
+ * (crowded_edges), both again with them (a circle among
  * close neighbours: a hexagonal lattice's gaps are 0.4 of the radius, so most of its rays reach
  * one of its six neighbours within the window; each is then cut at its plate maximum, where a
  * neighbour 3 px away at a blur sigma of 1 px adds under 0.1% of the contrast to the edge).
@@ -977,7 +997,7 @@ static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, double levels
                           &n_crowded) ||
         fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel, 0, 0, NULL))
         return 1;
-    if (n_crowded == 0)
+    if (n_crowded == 0 || !d->crowded)
         return 0;
     return fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel, 1, 1,
                              NULL) ||
