@@ -46,6 +46,7 @@ struct rigcal_detector {
     rigcal_detect_params_t params;
     const rigcal_target_t *target;
     int32_t light; /* polarity from params or target */
+    int32_t crowded; /* crowded edge rays as a fallback (params' crowded_edges or target) */
     /* Threshold workspace: per tile. */
     int32_t *tmin, *tmax, *thr, *tdist;
     size_t tmin_cap, tmax_cap, thr_cap, tdist_cap;
@@ -81,8 +82,8 @@ struct rigcal_detector {
     size_t blob_comp_cap;
     double *blob_levels; /* per blob: plate grey level at its centre, edge blur sigma */
     size_t blob_levels_cap;
-    uint8_t *blob_area; /* per blob: ellipse refined by the intensity model */
-    size_t blob_area_cap;
+    uint8_t *blob_fit; /* per blob: how its ellipse was fitted, BLOB_FIT_* bits */
+    size_t blob_fit_cap;
     uint8_t area_mask[AREA_MASK_MAX]; /* detect_fit_area's workspace */
     double edges[2 * MAX_EDGE_POINTS];
     double edge_w[MAX_EDGE_POINTS]; /* each edge point's relative precision */
@@ -135,13 +136,14 @@ void rigcal_detect_params_init(rigcal_detect_params_t *p)
     p->light_blobs = -1;
     p->min_contrast = 30;
     p->min_radius_px = 2;
-    p->max_radius_px = 250;
+    p->max_radius_px = 320;
     p->min_axis_ratio = 0.2;
     p->min_fill = 0.85;
     p->max_residual_px = 0.3;
     p->max_residual_rel = 0.015;
     p->border_margin_px = 2;
     p->max_blobs = 4096;
+    p->crowded_edges = -1;
     p->centre_tolerance_px = 1e-6;
     p->centre_max_iterations = 10;
     p->true_centre = 1;
@@ -156,8 +158,24 @@ static int params_ok(const rigcal_detect_params_t *p)
            p->min_fill > 0 && p->min_fill <= 1 && p->max_residual_px > 0 &&
            isfinite(p->max_residual_px) && p->max_residual_rel >= 0 &&
            isfinite(p->max_residual_rel) && p->border_margin_px >= 0 &&
-           isfinite(p->border_margin_px) && p->max_blobs > 0 && p->centre_tolerance_px >= 0 &&
+           isfinite(p->border_margin_px) && p->max_blobs > 0 && p->crowded_edges >= -1 &&
+           p->crowded_edges <= 1 && p->centre_tolerance_px >= 0 &&
            isfinite(p->centre_tolerance_px) && p->centre_max_iterations >= 0;
+}
+
+/* Whether some two of the target's circles are closer than one radius of the smaller (edge to
+ * edge): a lattice packed so tightly that most edge rays of a circle reach a neighbour's ink. */
+static int32_t target_is_crowded(const rigcal_target_t *target)
+{
+    size_t n = 0;
+    const rigcal_circle_t *c = rigcal_target_circles(target, &n);
+    for (size_t i = 0; i < n; i++)
+        for (size_t j = i + 1; j < n; j++) {
+            const double gap = hypot(c[i].x - c[j].x, c[i].y - c[j].y) - c[i].radius - c[j].radius;
+            if (gap < fmin(c[i].radius, c[j].radius))
+                return 1;
+        }
+    return 0;
 }
 
 rigcal_status_t rigcal_detector_create(rigcal_detector_t **out, const rigcal_target_t *target,
@@ -189,6 +207,7 @@ rigcal_status_t rigcal_detector_create(rigcal_detector_t **out, const rigcal_tar
     d->params = p;
     d->target = target;
     d->light = p.light_blobs >= 0 ? p.light_blobs : (info.light_on_dark != 0);
+    d->crowded = p.crowded_edges >= 0 ? p.crowded_edges : target_is_crowded(target);
     d->circles_cap = n_circles;
     d->blob_of_circle = malloc(n_circles * sizeof *d->blob_of_circle);
     d->which = malloc(n_circles * sizeof *d->which);
@@ -235,7 +254,7 @@ void rigcal_detector_destroy(rigcal_detector_t *d)
     free(d->lens_scratch);
     free(d->blob_comp);
     free(d->blob_levels);
-    free(d->blob_area);
+    free(d->blob_fit);
     free(d->blob_of_circle);
     free(d->which);
     free(d->centres);
@@ -933,13 +952,19 @@ static void moment_ellipse(double axes[2], double *angle, const double m[3])
     *angle = 0.5 * atan2(2 * m[1], df);
 }
 
+/* blob_fit bits: the ellipse was refined by the intensity model (refine_blob); its edges came
+ * with the crowded rays (fit_boundary). */
+#define BLOB_FIT_AREA 1u
+#define BLOB_FIT_CROWDED 2u
+
 /* Edges + conic fit of one ellipse-like boundary; 1 if it is a good ellipse. The residual limit
  * relative to size uses `r_rel` px (0: the fitted ellipse's own radius; a ring's hole passes its
- * outline's, as the print's texture is that of the whole disc). `refine`: as detect_edges_impl. */
+ * outline's, as the print's texture is that of the whole disc). `refine`, `crowded` and
+ * `n_crowded`: as detect_edges_impl. */
 static int fit_boundary_once(rigcal_detector_t *d, rigcal_blob_t *blob, double levels[2],
                              const rigcal_image_t *im, const double centre[2],
                              const double axes[2], double angle, int32_t dark_inside, double r_rel,
-                             int32_t refine)
+                             int32_t refine, int32_t crowded, size_t *n_crowded)
 {
     size_t n = 0, n_mirrored = 0;
     double contrast = 0;
@@ -947,7 +972,7 @@ static int fit_boundary_once(rigcal_detector_t *d, rigcal_blob_t *blob, double l
      * (detect_edges_impl), so the rays need only cross the outline near-normally; a second cast
      * from a first fit moves the centres by under 0.002 px RMS on rendered frames. */
     if (detect_edges_impl(d->edges, MAX_EDGE_POINTS, &n, &contrast, d->profiles, im, centre, axes,
-                          angle, dark_inside, 0, refine, d->edge_w, levels,
+                          angle, dark_inside, 0, refine, crowded, n_crowded, d->edge_w, levels,
                           &n_mirrored) != RIGCAL_STATUS_OK ||
         n < 6 || detect_fit_conic_weighted(blob, d->edges, refine ? d->edge_w : NULL, n) !=
                      RIGCAL_STATUS_OK)
@@ -968,13 +993,30 @@ static int fit_boundary_once(rigcal_detector_t *d, rigcal_blob_t *blob, double l
 /* fit_boundary_once with the blurred-edge model, else with the mid-level crossings alone: an
  * edge that is no blurred step (a camera's sharpening halo, a circle printed with a dark outline,
  * JPEG ringing) misleads the model's per-pixel fit, while its mid-level crossing still lies on
- * the outline (OpenCV's and ValidationBoof's photos). */
+ * the outline (OpenCV's and ValidationBoof's photos). Both first without the rays that see a
+ * neighbour's ink; when those left too few edge points and the params or the target allow it
+ * (crowded_edges), both again with them (a circle among
+ * close neighbours: a hexagonal lattice's gaps are 0.4 of the radius, so most of its rays reach
+ * one of its six neighbours within the window; each is then cut at its plate maximum, where a
+ * neighbour 3 px away at a blur sigma of 1 px adds under 0.1% of the contrast to the edge).
+ * Returns 0 (no good ellipse), 1, or 2 when the crowded rays were needed. */
 static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, double levels[2],
                         const rigcal_image_t *im, const double centre[2], const double axes[2],
                         double angle, int32_t dark_inside, double r_rel)
 {
-    return fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel, 1) ||
-           fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel, 0);
+    size_t n_crowded = 0;
+    if (fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel, 1, 0,
+                          &n_crowded) ||
+        fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel, 0, 0, NULL))
+        return 1;
+    if (n_crowded == 0 || !d->crowded)
+        return 0;
+    return fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel, 1, 1,
+                             NULL) ||
+                   fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel,
+                                     0, 1, NULL)
+               ? 2
+               : 0;
 }
 
 /* Whether a ring blob's hole, whose edges could not be fitted, has the outline's shape: the
@@ -1164,12 +1206,13 @@ static rigcal_status_t make_blobs(rigcal_detector_t *d, const rigcal_image_t *im
         if (!RESERVE(d, blobs, blobs_cap, d->n_blobs + 1) ||
             !RESERVE(d, blob_comp, blob_comp_cap, d->n_blobs + 1) ||
             !RESERVE(d, blob_levels, blob_levels_cap, 2 * (d->n_blobs + 1)) ||
-            !RESERVE(d, blob_area, blob_area_cap, d->n_blobs + 1))
+            !RESERVE(d, blob_fit, blob_fit_cap, d->n_blobs + 1))
             return RIGCAL_STATUS_NOMEM;
         rigcal_blob_t *b = &d->blobs[d->n_blobs];
         memset(b, 0, sizeof *b);
-        if (!fit_boundary(d, b, d->blob_levels + 2 * d->n_blobs, im, seed, axes, angle, !d->light,
-                          0)) {
+        const int fitted = fit_boundary(d, b, d->blob_levels + 2 * d->n_blobs, im, seed, axes,
+                                        angle, !d->light, 0);
+        if (!fitted) {
             fc->rejected_fit++;
             continue;
         }
@@ -1201,7 +1244,7 @@ static rigcal_status_t make_blobs(rigcal_detector_t *d, const rigcal_image_t *im
             }
         }
         d->blob_comp[d->n_blobs] = (int32_t)k;
-        d->blob_area[d->n_blobs] = 0;
+        d->blob_fit[d->n_blobs] = fitted == 2 ? BLOB_FIT_CROWDED : 0;
         d->n_blobs++;
     }
     *edges_ms = now_ms() - t0;
@@ -1289,7 +1332,7 @@ static rigcal_status_t refine_blob(rigcal_detector_t *d, const rigcal_image_t *i
     b->angle = af.angle;
     memcpy(b->cov, af.cov, sizeof b->cov);
     detect_conic_of_ellipse(b->conic, b->ellipse, b->axes, b->angle);
-    d->blob_area[bi] = 1;
+    d->blob_fit[bi] |= BLOB_FIT_AREA;
     return RIGCAL_STATUS_OK;
 }
 
@@ -1300,7 +1343,8 @@ static rigcal_status_t normalised_conic(rigcal_detector_t *d, double conic[6], d
 {
     size_t n = 0;
     rigcal_status_t st = RIGCAL_STATUS_OK;
-    if (d->blob_area[b - d->blobs]) {
+    const unsigned fit = d->blob_fit[b - d->blobs];
+    if (fit & BLOB_FIT_AREA) {
         /* The intensity model's ellipse: points along it (no edges to re-measure). */
         n = 64;
         const double cs = cos(b->angle), sn = sin(b->angle);
@@ -1313,7 +1357,8 @@ static rigcal_status_t normalised_conic(rigcal_detector_t *d, double conic[6], d
         }
     } else {
         st = detect_edges_impl(d->edges, MAX_EDGE_POINTS, &n, NULL, d->profiles, im, b->ellipse,
-                               b->axes, b->angle, !d->light, 0, 1, d->edge_w, NULL, NULL);
+                               b->axes, b->angle, !d->light, 0, 1, (fit & BLOB_FIT_CROWDED) != 0,
+                               NULL, d->edge_w, NULL, NULL);
         if (st != RIGCAL_STATUS_OK)
             return st;
     }
@@ -1533,7 +1578,7 @@ rigcal_status_t rigcal_detect(rigcal_detect_point_t *points, size_t capacity,
     /* Identified circles in target order; validate the identifier's indices. */
     for (size_t k = 0; k < n_circles; k++) {
         const int32_t bi = d->blob_of_circle[k];
-        if (bi >= 0 && (size_t)bi < d->n_blobs && !d->blob_area[bi] &&
+        if (bi >= 0 && (size_t)bi < d->n_blobs && !(d->blob_fit[bi] & BLOB_FIT_AREA) &&
             (st = refine_blob(d, image, (size_t)bi)) != RIGCAL_STATUS_OK)
             return st;
     }
@@ -1574,7 +1619,7 @@ rigcal_status_t rigcal_detect(rigcal_detect_point_t *points, size_t capacity,
         /* The intensity model's blobs again, with the outlines' shapes from that homography. */
         int reshaped = 0;
         for (size_t j = 0; ok && j < m; j++)
-            if (d->blob_area[d->blob_of_circle[d->which[j]]] &&
+            if ((d->blob_fit[d->blob_of_circle[d->which[j]]] & BLOB_FIT_AREA) &&
                 conic_of_homography(d->conics + 6 * j, result->homography,
                                     &circles[d->which[j]], d->ecentres + 2 * j))
                 reshaped = 1;
