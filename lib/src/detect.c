@@ -163,19 +163,23 @@ static int params_ok(const rigcal_detect_params_t *p)
            isfinite(p->centre_tolerance_px) && p->centre_max_iterations >= 0;
 }
 
-/* Whether some two of the target's circles are closer than one radius of the smaller (edge to
- * edge): a lattice packed so tightly that most edge rays of a circle reach a neighbour's ink. */
+/* Whether most of the target's circles have a neighbour closer than one radius of the smaller
+ * (edge to edge): a lattice packed so tightly that most edge rays of a circle reach a
+ * neighbour's ink (a hexagonal lattice's gap is 0.4 of the radius; cumcm2008's A and B, 0.5, are
+ * two of five). */
 static int32_t target_is_crowded(const rigcal_target_t *target)
 {
-    size_t n = 0;
+    size_t n = 0, n_close = 0;
     const rigcal_circle_t *c = rigcal_target_circles(target, &n);
     for (size_t i = 0; i < n; i++)
-        for (size_t j = i + 1; j < n; j++) {
+        for (size_t j = 0; j < n; j++) {
             const double gap = hypot(c[i].x - c[j].x, c[i].y - c[j].y) - c[i].radius - c[j].radius;
-            if (gap < fmin(c[i].radius, c[j].radius))
-                return 1;
+            if (j != i && gap < fmin(c[i].radius, c[j].radius)) {
+                n_close++;
+                break;
+            }
         }
-    return 0;
+    return 2 * n_close > n;
 }
 
 rigcal_status_t rigcal_detector_create(rigcal_detector_t **out, const rigcal_target_t *target,
@@ -999,7 +1003,13 @@ static int fit_boundary_once(rigcal_detector_t *d, rigcal_blob_t *blob, double l
  * close neighbours: a hexagonal lattice's gaps are 0.4 of the radius, so most of its rays reach
  * one of its six neighbours within the window; each is then cut at its plate maximum, where a
  * neighbour 3 px away at a blur sigma of 1 px adds under 0.1% of the contrast to the edge).
+ * The fallback is for blobs of mean radius CROWDED_MIN_RADIUS_PX or more (glare or clutter on a
+ * close-up's neighbourhood: ValidationBoof's asym_large and regular_large photos), or any blob on
+ * a packed target (crowded_edges): on a small blob the cut profiles keep a pixel or two of edge,
+ * and its centre was off by up to 0.12 px on bench_detect's cumcm2008 set (A and B merging at
+ * steep tilt), better not found.
  * Returns 0 (no good ellipse), 1, or 2 when the crowded rays were needed. */
+#define CROWDED_MIN_RADIUS_PX 10.0
 static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, double levels[2],
                         const rigcal_image_t *im, const double centre[2], const double axes[2],
                         double angle, int32_t dark_inside, double r_rel)
@@ -1009,7 +1019,7 @@ static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, double levels
                           &n_crowded) ||
         fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel, 0, 0, NULL))
         return 1;
-    if (n_crowded == 0 || !d->crowded)
+    if (n_crowded == 0 || !(d->crowded || sqrt(axes[0] * axes[1]) >= CROWDED_MIN_RADIUS_PX))
         return 0;
     return fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel, 1, 1,
                              NULL) ||

@@ -251,13 +251,14 @@ typedef struct {
      * (its edge is incomplete) and counted in the stats. Default 2. */
     double border_margin_px;
     int32_t max_blobs; /* most candidates fitted per frame, default 4096 */
-    /* Edge rays that reach a neighbouring circle's ink: 0 always dropped (a blob left with too
-     * few rays is rejected); 1 used as a fallback, each cut at its plate maximum before that ink,
-     * when the clean rays alone give no good ellipse; -1 (default) from the target: 1 when some
-     * two of its circles are closer than one radius of the smaller (a hexagonal lattice's gap is
-     * 0.4 of the radius), else 0. On layouts with wide gaps a blob needs the fallback only when
-     * steep tilt or blur merges it into its neighbour, and its centre is then off by up to 0.1 px
-     * on rendered frames (bench_detect's cumcm2008 set): better not found. */
+    /* Edge rays that reach a neighbouring circle's ink, on blobs under 10 px mean radius
+     * (larger blobs always have the fallback): 0 always dropped (a blob left with too few rays
+     * is rejected); 1 used as a fallback, each cut at its plate maximum before that ink, when the
+     * clean rays alone give no good ellipse; -1 (default) from the target: 1 when most of its
+     * circles have a neighbour closer than one radius of the smaller (a hexagonal lattice's gap
+     * is 0.4 of the radius), else 0. Elsewhere a small blob needs the fallback only when steep
+     * tilt or blur merges it into its neighbour, and its centre is then off by up to 0.12 px on
+     * rendered frames (bench_detect's cumcm2008 set): better not found. */
     int32_t crowded_edges;
     /* True-centre iteration: stops when no centre moves by more than `centre_tolerance_px`
      * (default 1e-6 px) between iterations, or after `centre_max_iterations` (default 10). */
