@@ -606,87 +606,212 @@ static void unproject_radial_block(double *xy, int64_t slow[UNPROJECT_BLOCK],
     }
 }
 
-/* Inline every call in the function (where the compiler can). */
-#if defined(__GNUC__)
-#define FLATTEN __attribute__((flatten))
-#else
-#define FLATTEN
-#endif
-
 /* Distortion evaluations the Newton block below takes side by side (about 3 for real lenses from
  * the series start: quadratic convergence to 1e-12); a pixel that has not converged by then is
  * left to the scalar path. */
 #define NEWTON_BLOCK_EVALS 8
 
+/* The lanes of the Newton block: with GCC and clang, vectors of NEWTON_LANES doubles (generic
+ * vector extensions: SSE2 on x86-64, NEON on aarch64, scalar code where the target has no double
+ * vectors, as armhf), whose arithmetic is the scalar arithmetic lane by lane (IEEE operations,
+ * no contraction in ISO C), so each lane has the scalar path's bits; elsewhere one lane of plain
+ * doubles. Masks are 0 or all ones (vector comparisons give these; LANE_MASK makes them of
+ * scalar comparisons). */
+#if defined(__GNUC__) && !defined(RIGCAL_NO_VECTOR_EXT)
+#define NEWTON_LANES 2
+typedef double lane_d __attribute__((vector_size(NEWTON_LANES * sizeof(double))));
+typedef int64_t lane_m __attribute__((vector_size(NEWTON_LANES * sizeof(int64_t))));
+#define LANE_MASK(c) ((lane_m)(c))
+#define LANE_SEL(m, a, b) ((lane_d)(((m) & (lane_m)(a)) | (~(m) & (lane_m)(b))))
+#define LANE_ABS(v) ((lane_d)((lane_m)(v) & INT64_MAX))
+#define LANES_INLINE inline __attribute__((always_inline))
+#else
+#define NEWTON_LANES 2
+typedef double lane_d;
+typedef int64_t lane_m;
+#define LANE_MASK(c) (-(int64_t)(c))
+#define LANE_SEL(m, a, b) ((m) ? (a) : (b))
+#define LANE_ABS(v) fabs(v)
+#define LANES_INLINE inline
+#endif
+
+/* Nonzero where any lane of `m` is set. */
+static inline int lane_any(const int64_t m[NEWTON_LANES])
+{
+    int64_t any = 0;
+    for (int j = 0; j < NEWTON_LANES; ++j)
+        any |= m[j];
+    return any != 0;
+}
+
+/* The Newton block's lane state: the point, what the fold-over checks need of the distortion
+ * evaluated there (the symmetric Jacobian's j00 j01 j11, radial, slope) and the masks: still
+ * iterating, failed (an evaluation, a singular Jacobian, a non-finite step). */
+typedef struct {
+    double qx[UNPROJECT_BLOCK], qy[UNPROJECT_BLOCK];
+    double j00[UNPROJECT_BLOCK], j01[UNPROJECT_BLOCK], j11[UNPROJECT_BLOCK];
+    double radial[UNPROJECT_BLOCK], slope[UNPROJECT_BLOCK];
+    int64_t active[UNPROJECT_BLOCK], bad[UNPROJECT_BLOCK];
+} newton_lanes_t;
+
+/* distort_newton over lanes at (x, y), the same operations in the same order; `bad` gets the
+ * lanes whose rational denominator distort_eval finds degenerate. */
+typedef struct {
+    lane_d dx, dy, j00, j01, j11, radial, slope;
+} lane_distortion_t;
+
+static LANES_INLINE void lanes_distort(lane_distortion_t *d, lane_m *bad, const double k[NDIST],
+                                 int rational, const lane_d *xp, const lane_d *yp)
+{
+    const lane_d x = *xp, y = *yp;
+    const double k1 = k[K1], k2 = k[K2], k3 = k[K3], p1 = k[P1], p2 = k[P2];
+    const lane_d r2 = x * x + y * y;
+    const lane_d a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3));
+    const lane_d da = k1 + r2 * (2 * k2 + 3 * r2 * k3);
+    lane_d radial = a, dradial = da;
+    if (rational) {
+        const double k4 = k[K4], k5 = k[K5], k6 = k[K6];
+        const lane_d b = 1 + r2 * (k4 + r2 * (k5 + r2 * k6));
+        const lane_d b_size = 1 + r2 * (fabs(k4) + r2 * (fabs(k5) + r2 * fabs(k6)));
+        *bad |= ~LANE_MASK(LANE_ABS(b) > 4 * DBL_EPSILON * b_size);
+        const lane_d ib = 1 / b;
+        const lane_d db = k4 + r2 * (2 * k5 + 3 * r2 * k6);
+        radial = a * ib;
+        dradial = (da - radial * db) * ib;
+    }
+    const lane_d xy = x * y;
+    d->dx = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * x * x);
+    d->dy = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * xy;
+    d->j00 = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x;
+    d->j01 = 2 * xy * dradial + 2 * p1 * x + 2 * p2 * y;
+    d->j11 = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x;
+    d->radial = radial;
+    d->slope = radial + 2 * r2 * dradial;
+}
+
+/* det2_is_regular of the lanes' Jacobians, with det2 in `det`. */
+static LANES_INLINE void lanes_regular(lane_m *regular, lane_d *det, const lane_distortion_t *d)
+{
+    *det = d->j00 * d->j11 - d->j01 * d->j01;
+    *regular = LANE_MASK(LANE_ABS(*det) > 4 * DBL_EPSILON * (LANE_ABS(d->j00 * d->j11) +
+                                                              LANE_ABS(d->j01 * d->j01)));
+}
+
+/* NEWTON_LANES lanes of undistort_from from the start in `s` (qx, qy) towards the targets (tx,
+ * ty): at most NEWTON_BLOCK_EVALS evaluations, then the polish (below rounding2 none, as
+ * undistort_newton's series start), with distort_newton, residual2, det2_is_regular and
+ * newton_step over lanes, the same operations in the same order. A lane stops where the scalar
+ * path stops (its residual within the tolerance) and keeps its point while the others go on; a
+ * converged lane is evaluated again at its unchanged point, which gives the same values. */
+static inline void newton_lanes(newton_lanes_t *s, int o, const double k[NDIST], int rational,
+                                const double *txp, const double *typ)
+{
+    const double tol2 = UNDISTORT_TOL * UNDISTORT_TOL;
+    lane_d tx, ty, x, y, ex, ey, e2, det, idet;
+    lane_m active, bad, go, regular;
+    lane_distortion_t d;
+    int64_t any[NEWTON_LANES];
+    memcpy(&tx, txp + o, sizeof tx);
+    memcpy(&ty, typ + o, sizeof ty);
+    memcpy(&x, s->qx + o, sizeof x);
+    memcpy(&y, s->qy + o, sizeof y);
+    memcpy(&active, s->active + o, sizeof active);
+    memcpy(&bad, s->bad + o, sizeof bad);
+    for (int it = 0; it < NEWTON_BLOCK_EVALS; ++it) {
+        lanes_distort(&d, &bad, k, rational, &x, &y);
+        ex = d.dx - tx;
+        ey = d.dy - ty;
+        e2 = ex * ex + ey * ey;
+        go = active & ~bad & ~LANE_MASK(e2 <= tol2);
+        memcpy(any, &go, sizeof any);
+        active = go;
+        if (!lane_any(any))
+            break;
+        lanes_regular(&regular, &det, &d);
+        bad |= go & ~regular;
+        idet = 1 / det;
+        const lane_d sx = x - idet * (d.j11 * ex - d.j01 * ey);
+        const lane_d sy = y - idet * (-d.j01 * ex + d.j00 * ey);
+        const lane_m take = go & regular;
+        x = LANE_SEL(take, sx, x);
+        y = LANE_SEL(take, sy, y);
+        /* isfinite: v - v is 0 for finite v, NaN for infinities and NaN. */
+        bad |= take & ~(LANE_MASK(sx - sx == 0) & LANE_MASK(sy - sy == 0));
+        active = take;
+    }
+    const lane_d rounding = 4 * DBL_EPSILON * (1 + LANE_ABS(tx) + LANE_ABS(ty));
+    lanes_regular(&regular, &det, &d);
+    const lane_m polish = ~active & ~bad & LANE_MASK(e2 > rounding * rounding) & regular;
+    memcpy(any, &polish, sizeof any);
+    if (lane_any(any)) {
+        lane_m bad2 = bad;
+        lane_distortion_t d2;
+        idet = 1 / det;
+        const lane_d sx = x - idet * (d.j11 * ex - d.j01 * ey);
+        const lane_d sy = y - idet * (-d.j01 * ex + d.j00 * ey);
+        lanes_distort(&d2, &bad2, k, rational, &sx, &sy);
+        const lane_d ex2 = d2.dx - tx, ey2 = d2.dy - ty;
+        const lane_m take = polish & ~bad2 & LANE_MASK(ex2 * ex2 + ey2 * ey2 < e2);
+        x = LANE_SEL(take, sx, x);
+        y = LANE_SEL(take, sy, y);
+        d.dx = LANE_SEL(take, d2.dx, d.dx);
+        d.dy = LANE_SEL(take, d2.dy, d.dy);
+        d.j00 = LANE_SEL(take, d2.j00, d.j00);
+        d.j01 = LANE_SEL(take, d2.j01, d.j01);
+        d.j11 = LANE_SEL(take, d2.j11, d.j11);
+        d.radial = LANE_SEL(take, d2.radial, d.radial);
+        d.slope = LANE_SEL(take, d2.slope, d.slope);
+    }
+    memcpy(s->qx + o, &x, sizeof x);
+    memcpy(s->qy + o, &y, sizeof y);
+    memcpy(s->j00 + o, &d.j00, sizeof d.j00);
+    memcpy(s->j01 + o, &d.j01, sizeof d.j01);
+    memcpy(s->j11 + o, &d.j11, sizeof d.j11);
+    memcpy(s->radial + o, &d.radial, sizeof d.radial);
+    memcpy(s->slope + o, &d.slope, sizeof d.slope);
+    memcpy(s->active + o, &active, sizeof active);
+    memcpy(s->bad + o, &bad, sizeof bad);
+}
+
 /* UNPROJECT_BLOCK pixels of any other lens (decentring terms, a rational denominator): the
- * scalar path's Newton iteration from its first start (undistort_newton's series start), its
- * polish and its fold-over checks, the pixels side by side so that their independent iterations
- * overlap instead of waiting on each other's divisions. A pixel stops where the scalar path
- * stops (its residual within the tolerance) and keeps its point while the others go on, so each
- * result has the scalar path's bits. Sets `slow[j]` for the pixels left to the scalar path (not
- * converged within NEWTON_BLOCK_EVALS, an evaluation or Jacobian failure, a failed check: the
- * scalar path then gives them their status); the others get `xy` (block-major pairs).
- * Flattened (GCC, clang): the evaluations and steps inlined into the lanes' loops, whose calls
- * otherwise cost more than their arithmetic. */
-FLATTEN static void unproject_newton_block(double *xy, int64_t slow[UNPROJECT_BLOCK],
+ * scalar path's Newton iteration from its first start (undistort_newton's series start) and its
+ * polish by newton_lanes, the pixels side by side so that their independent iterations overlap
+ * instead of waiting on each other's divisions, then its fold-over checks, so each result has the
+ * scalar path's bits. Sets `slow[j]` for the pixels left to the scalar path (not converged within
+ * NEWTON_BLOCK_EVALS, an evaluation or Jacobian failure, a failed check: the scalar path then
+ * gives them their status); the others get `xy` (block-major pairs). */
+static void unproject_newton_block(double *xy, int64_t slow[UNPROJECT_BLOCK],
                                    const rigcal_camera_t *c, int rational, const double *uv)
 {
     const double *k = c->dist;
-    const double tol2 = UNDISTORT_TOL * UNDISTORT_TOL;
-    double t[UNPROJECT_BLOCK][2], q[UNPROJECT_BLOCK][2], e2[UNPROJECT_BLOCK], b[4];
-    distortion_t d[UNPROJECT_BLOCK];
-    int64_t active[UNPROJECT_BLOCK], bad[UNPROJECT_BLOCK];
+    double tx[UNPROJECT_BLOCK], ty[UNPROJECT_BLOCK], b[4];
+    newton_lanes_t s;
     radial_series(b, k);
     for (int j = 0; j < UNPROJECT_BLOCK; ++j) {
-        pixel_target(t[j], c, uv + 2 * j);
+        double t[2];
+        pixel_target(t, c, uv + 2 * j);
+        tx[j] = t[0];
+        ty[j] = t[1];
         /* undistort_newton's first start; a pixel without it goes to the scalar path. */
-        const double l = series_scale(b, t[j][0] * t[j][0] + t[j][1] * t[j][1]);
-        q[j][0] = t[j][0] * l;
-        q[j][1] = t[j][1] * l;
-        active[j] = 1;
-        bad[j] = !(l > 0 && l <= DBL_MAX);
+        const double l = series_scale(b, t[0] * t[0] + t[1] * t[1]);
+        s.qx[j] = t[0] * l;
+        s.qy[j] = t[1] * l;
+        s.active[j] = -1;
+        s.bad[j] = -(int64_t)!(l > 0 && l <= DBL_MAX);
     }
-    int64_t any = 1;
-    for (int it = 0; it < NEWTON_BLOCK_EVALS && any; ++it) {
-        any = 0;
-        for (int j = 0; j < UNPROJECT_BLOCK; ++j) {
-            /* A converged pixel is evaluated again at its unchanged point: the same values. */
-            bad[j] |= distort_newton(&d[j], k, rational, q[j][0], q[j][1]) != RIGCAL_STATUS_OK;
-            const double e = residual2(&d[j], t[j]);
-            e2[j] = e;
-            const int64_t go = active[j] & !bad[j] & !(e <= tol2);
-            const int64_t regular = det2_is_regular(d[j].d_xy);
-            bad[j] |= go & !regular;
-            double s[2] = {q[j][0], q[j][1]};
-            newton_step(s, &d[j], t[j]);
-            const int64_t take = go & regular;
-            q[j][0] = take ? s[0] : q[j][0];
-            q[j][1] = take ? s[1] : q[j][1];
-            bad[j] |= take & !(isfinite(s[0]) && isfinite(s[1]));
-            active[j] = take;
-            any |= take;
-        }
+    for (int o = 0; o < UNPROJECT_BLOCK; o += NEWTON_LANES) {
+        if (rational)
+            newton_lanes(&s, o, k, 1, tx, ty);
+        else
+            newton_lanes(&s, o, k, 0, tx, ty);
     }
     for (int j = 0; j < UNPROJECT_BLOCK; ++j) {
-        /* undistort_from's polish (below rounding2 none, as undistort_newton's series start)
-         * and checks. */
-        distortion_t dj = d[j];
-        double p[2] = {q[j][0], q[j][1]};
-        if (e2[j] > rounding2(t[j]) && det2_is_regular(dj.d_xy)) {
-            double s[2] = {p[0], p[1]};
-            distortion_t d2;
-            newton_step(s, &dj, t[j]);
-            if (distort_newton(&d2, k, rational, s[0], s[1]) == RIGCAL_STATUS_OK &&
-                residual2(&d2, t[j]) < e2[j]) {
-                p[0] = s[0];
-                p[1] = s[1];
-                dj = d2;
-            }
-        }
-        slow[j] = active[j] | bad[j] | !(dj.radial > 0) | !(dj.slope > SERIES_SLOPE_MIN) |
-                  !(det2(dj.d_xy) > 0);
-        xy[2 * j] = p[0];
-        xy[2 * j + 1] = p[1];
+        /* undistort_from's checks. */
+        const double det = s.j00[j] * s.j11[j] - s.j01[j] * s.j01[j];
+        slow[j] = s.active[j] | s.bad[j] | !(s.radial[j] > 0) | !(s.slope[j] > SERIES_SLOPE_MIN) |
+                  !(det > 0);
+        xy[2 * j] = s.qx[j];
+        xy[2 * j + 1] = s.qy[j];
     }
 }
 
