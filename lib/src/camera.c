@@ -626,7 +626,7 @@ typedef int64_t lane_m __attribute__((vector_size(NEWTON_LANES * sizeof(int64_t)
 #define LANE_ABS(v) ((lane_d)((lane_m)(v) & INT64_MAX))
 #define LANES_INLINE inline __attribute__((always_inline))
 #else
-#define NEWTON_LANES 2
+#define NEWTON_LANES 1
 typedef double lane_d;
 typedef int64_t lane_m;
 #define LANE_MASK(c) (-(int64_t)(c))
