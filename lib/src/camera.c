@@ -635,11 +635,11 @@ typedef int64_t lane_m;
 #define LANES_INLINE inline
 #endif
 
-/* Nonzero where any lane of `m` is set. */
-static inline int lane_any(const int64_t m[NEWTON_LANES])
+/* Nonzero where any of the block's lanes in `m` is set. */
+static inline int lane_any(const int64_t m[UNPROJECT_BLOCK])
 {
     int64_t any = 0;
-    for (int j = 0; j < NEWTON_LANES; ++j)
+    for (int j = 0; j < UNPROJECT_BLOCK; ++j)
         any |= m[j];
     return any != 0;
 }
@@ -697,80 +697,95 @@ static LANES_INLINE void lanes_regular(lane_m *regular, lane_d *det, const lane_
                                                               LANE_ABS(d->j01 * d->j01)));
 }
 
-/* NEWTON_LANES lanes of undistort_from from the start in `s` (qx, qy) towards the targets (tx,
- * ty): at most NEWTON_BLOCK_EVALS evaluations, then the polish (below rounding2 none, as
+/* The block's NEWTON_GROUPS groups of NEWTON_LANES lanes go through each step together, so that
+ * their independent divisions overlap. */
+#define NEWTON_GROUPS (UNPROJECT_BLOCK / NEWTON_LANES)
+
+/* The block's lanes through undistort_from from the starts in `s` (qx, qy) towards the targets
+ * (tx, ty): at most NEWTON_BLOCK_EVALS evaluations, then the polish (below rounding2 none, as
  * undistort_newton's series start), with distort_newton, residual2, det2_is_regular and
  * newton_step over lanes, the same operations in the same order. A lane stops where the scalar
  * path stops (its residual within the tolerance) and keeps its point while the others go on; a
  * converged lane is evaluated again at its unchanged point, which gives the same values. */
-static inline void newton_lanes(newton_lanes_t *s, int o, const double k[NDIST], int rational,
+static inline void newton_lanes(newton_lanes_t *s, const double k[NDIST], int rational,
                                 const double *txp, const double *typ)
 {
+    enum { G = NEWTON_GROUPS };
     const double tol2 = UNDISTORT_TOL * UNDISTORT_TOL;
-    lane_d tx, ty, x, y, ex, ey, e2, det, idet;
-    lane_m active, bad, go, regular;
-    lane_distortion_t d;
-    int64_t any[NEWTON_LANES];
-    memcpy(&tx, txp + o, sizeof tx);
-    memcpy(&ty, typ + o, sizeof ty);
-    memcpy(&x, s->qx + o, sizeof x);
-    memcpy(&y, s->qy + o, sizeof y);
-    memcpy(&active, s->active + o, sizeof active);
-    memcpy(&bad, s->bad + o, sizeof bad);
+    lane_d tx[G], ty[G], x[G], y[G], ex[G], ey[G], e2[G], det[G];
+    lane_m active[G], bad[G], go[G], regular[G];
+    lane_distortion_t d[G];
+    int64_t any[UNPROJECT_BLOCK];
+    memcpy(tx, txp, sizeof tx);
+    memcpy(ty, typ, sizeof ty);
+    memcpy(x, s->qx, sizeof x);
+    memcpy(y, s->qy, sizeof y);
+    memcpy(active, s->active, sizeof active);
+    memcpy(bad, s->bad, sizeof bad);
     for (int it = 0; it < NEWTON_BLOCK_EVALS; ++it) {
-        lanes_distort(&d, &bad, k, rational, &x, &y);
-        ex = d.dx - tx;
-        ey = d.dy - ty;
-        e2 = ex * ex + ey * ey;
-        go = active & ~bad & ~LANE_MASK(e2 <= tol2);
-        memcpy(any, &go, sizeof any);
-        active = go;
+        for (int g = 0; g < G; ++g) {
+            lanes_distort(&d[g], &bad[g], k, rational, &x[g], &y[g]);
+            ex[g] = d[g].dx - tx[g];
+            ey[g] = d[g].dy - ty[g];
+            e2[g] = ex[g] * ex[g] + ey[g] * ey[g];
+            go[g] = active[g] & ~bad[g] & ~LANE_MASK(e2[g] <= tol2);
+            active[g] = go[g];
+        }
+        memcpy(any, go, sizeof any);
         if (!lane_any(any))
             break;
-        lanes_regular(&regular, &det, &d);
-        bad |= go & ~regular;
-        idet = 1 / det;
-        const lane_d sx = x - idet * (d.j11 * ex - d.j01 * ey);
-        const lane_d sy = y - idet * (-d.j01 * ex + d.j00 * ey);
-        const lane_m take = go & regular;
-        x = LANE_SEL(take, sx, x);
-        y = LANE_SEL(take, sy, y);
-        /* isfinite: v - v is 0 for finite v, NaN for infinities and NaN. */
-        bad |= take & ~(LANE_MASK(sx - sx == 0) & LANE_MASK(sy - sy == 0));
-        active = take;
+        for (int g = 0; g < G; ++g) {
+            lanes_regular(&regular[g], &det[g], &d[g]);
+            bad[g] |= go[g] & ~regular[g];
+            const lane_d idet = 1 / det[g];
+            const lane_d sx = x[g] - idet * (d[g].j11 * ex[g] - d[g].j01 * ey[g]);
+            const lane_d sy = y[g] - idet * (-d[g].j01 * ex[g] + d[g].j00 * ey[g]);
+            const lane_m take = go[g] & regular[g];
+            x[g] = LANE_SEL(take, sx, x[g]);
+            y[g] = LANE_SEL(take, sy, y[g]);
+            /* isfinite: v - v is 0 for finite v, NaN for infinities and NaN. */
+            bad[g] |= take & ~(LANE_MASK(sx - sx == 0) & LANE_MASK(sy - sy == 0));
+            active[g] = take;
+        }
     }
-    const lane_d rounding = 4 * DBL_EPSILON * (1 + LANE_ABS(tx) + LANE_ABS(ty));
-    lanes_regular(&regular, &det, &d);
-    const lane_m polish = ~active & ~bad & LANE_MASK(e2 > rounding * rounding) & regular;
-    memcpy(any, &polish, sizeof any);
+    lane_m polish[G];
+    for (int g = 0; g < G; ++g) {
+        const lane_d rounding = 4 * DBL_EPSILON * (1 + LANE_ABS(tx[g]) + LANE_ABS(ty[g]));
+        lanes_regular(&regular[g], &det[g], &d[g]);
+        polish[g] =
+            ~active[g] & ~bad[g] & LANE_MASK(e2[g] > rounding * rounding) & regular[g];
+    }
+    memcpy(any, polish, sizeof any);
     if (lane_any(any)) {
-        lane_m bad2 = bad;
-        lane_distortion_t d2;
-        idet = 1 / det;
-        const lane_d sx = x - idet * (d.j11 * ex - d.j01 * ey);
-        const lane_d sy = y - idet * (-d.j01 * ex + d.j00 * ey);
-        lanes_distort(&d2, &bad2, k, rational, &sx, &sy);
-        const lane_d ex2 = d2.dx - tx, ey2 = d2.dy - ty;
-        const lane_m take = polish & ~bad2 & LANE_MASK(ex2 * ex2 + ey2 * ey2 < e2);
-        x = LANE_SEL(take, sx, x);
-        y = LANE_SEL(take, sy, y);
-        d.dx = LANE_SEL(take, d2.dx, d.dx);
-        d.dy = LANE_SEL(take, d2.dy, d.dy);
-        d.j00 = LANE_SEL(take, d2.j00, d.j00);
-        d.j01 = LANE_SEL(take, d2.j01, d.j01);
-        d.j11 = LANE_SEL(take, d2.j11, d.j11);
-        d.radial = LANE_SEL(take, d2.radial, d.radial);
-        d.slope = LANE_SEL(take, d2.slope, d.slope);
+        for (int g = 0; g < G; ++g) {
+            lane_m bad2 = bad[g];
+            lane_distortion_t d2;
+            const lane_d idet = 1 / det[g];
+            const lane_d sx = x[g] - idet * (d[g].j11 * ex[g] - d[g].j01 * ey[g]);
+            const lane_d sy = y[g] - idet * (-d[g].j01 * ex[g] + d[g].j00 * ey[g]);
+            lanes_distort(&d2, &bad2, k, rational, &sx, &sy);
+            const lane_d ex2 = d2.dx - tx[g], ey2 = d2.dy - ty[g];
+            const lane_m take = polish[g] & ~bad2 & LANE_MASK(ex2 * ex2 + ey2 * ey2 < e2[g]);
+            x[g] = LANE_SEL(take, sx, x[g]);
+            y[g] = LANE_SEL(take, sy, y[g]);
+            d[g].j00 = LANE_SEL(take, d2.j00, d[g].j00);
+            d[g].j01 = LANE_SEL(take, d2.j01, d[g].j01);
+            d[g].j11 = LANE_SEL(take, d2.j11, d[g].j11);
+            d[g].radial = LANE_SEL(take, d2.radial, d[g].radial);
+            d[g].slope = LANE_SEL(take, d2.slope, d[g].slope);
+        }
     }
-    memcpy(s->qx + o, &x, sizeof x);
-    memcpy(s->qy + o, &y, sizeof y);
-    memcpy(s->j00 + o, &d.j00, sizeof d.j00);
-    memcpy(s->j01 + o, &d.j01, sizeof d.j01);
-    memcpy(s->j11 + o, &d.j11, sizeof d.j11);
-    memcpy(s->radial + o, &d.radial, sizeof d.radial);
-    memcpy(s->slope + o, &d.slope, sizeof d.slope);
-    memcpy(s->active + o, &active, sizeof active);
-    memcpy(s->bad + o, &bad, sizeof bad);
+    memcpy(s->qx, x, sizeof x);
+    memcpy(s->qy, y, sizeof y);
+    for (int g = 0; g < G; ++g) {
+        memcpy(s->j00 + g * NEWTON_LANES, &d[g].j00, sizeof d[g].j00);
+        memcpy(s->j01 + g * NEWTON_LANES, &d[g].j01, sizeof d[g].j01);
+        memcpy(s->j11 + g * NEWTON_LANES, &d[g].j11, sizeof d[g].j11);
+        memcpy(s->radial + g * NEWTON_LANES, &d[g].radial, sizeof d[g].radial);
+        memcpy(s->slope + g * NEWTON_LANES, &d[g].slope, sizeof d[g].slope);
+    }
+    memcpy(s->active, active, sizeof active);
+    memcpy(s->bad, bad, sizeof bad);
 }
 
 /* UNPROJECT_BLOCK pixels of any other lens (decentring terms, a rational denominator): the
@@ -799,12 +814,10 @@ static void unproject_newton_block(double *xy, int64_t slow[UNPROJECT_BLOCK],
         s.active[j] = -1;
         s.bad[j] = -(int64_t)!(l > 0 && l <= DBL_MAX);
     }
-    for (int o = 0; o < UNPROJECT_BLOCK; o += NEWTON_LANES) {
-        if (rational)
-            newton_lanes(&s, o, k, 1, tx, ty);
-        else
-            newton_lanes(&s, o, k, 0, tx, ty);
-    }
+    if (rational)
+        newton_lanes(&s, k, 1, tx, ty);
+    else
+        newton_lanes(&s, k, 0, tx, ty);
     for (int j = 0; j < UNPROJECT_BLOCK; ++j) {
         /* undistort_from's checks. */
         const double det = s.j00[j] * s.j11[j] - s.j01[j] * s.j01[j];
