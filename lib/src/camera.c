@@ -612,11 +612,12 @@ static void unproject_radial_block(double *xy, int64_t slow[UNPROJECT_BLOCK],
 #define NEWTON_BLOCK_EVALS 8
 
 /* The lanes of the Newton block: with GCC and clang, vectors of NEWTON_LANES doubles (generic
- * vector extensions: SSE2 on x86-64, NEON on aarch64, scalar code where the target has no double
- * vectors, as armhf), whose arithmetic is the scalar arithmetic lane by lane (IEEE operations,
- * no contraction in ISO C), so each lane has the scalar path's bits; elsewhere one lane of plain
- * doubles. Masks are 0 or all ones (vector comparisons give these; LANE_MASK makes them of
- * scalar comparisons). */
+ * vector extensions: one SSE2 register on x86-64, one NEON register on aarch64, scalar code where
+ * the target has no double vectors, as armhf; 4 or 8 doubles were slower on x86-64, where they
+ * spill and their compares are scalarised), whose arithmetic is the scalar arithmetic lane by lane
+ * (IEEE operations written in the scalar path's order; GCC does not contract them into FMAs in ISO
+ * C mode), so each lane has the scalar path's bits; elsewhere one lane of plain doubles. Masks are
+ * 0 or all ones (vector comparisons give these; LANE_MASK makes them of scalar comparisons). */
 #if defined(__GNUC__) && !defined(RIGCAL_NO_VECTOR_EXT)
 #define NEWTON_LANES 2
 typedef double lane_d __attribute__((vector_size(NEWTON_LANES * sizeof(double))));
