@@ -994,6 +994,8 @@ static int fit_boundary_once(rigcal_detector_t *d, rigcal_blob_t *blob, double l
     return ra > 0.7 && ra < 1.4 && rb > 0.7 && rb < 1.4 && dc < 0.25 * axes[1] + 1.0;
 }
 
+#define CROWDED_MIN_RADIUS_PX 10.0 /* see fit_boundary */
+
 /* fit_boundary_once with the blurred-edge model, else with the mid-level crossings alone: an
  * edge that is no blurred step (a camera's sharpening halo, a circle printed with a dark outline,
  * JPEG ringing) misleads the model's per-pixel fit, while its mid-level crossing still lies on
@@ -1009,7 +1011,6 @@ static int fit_boundary_once(rigcal_detector_t *d, rigcal_blob_t *blob, double l
  * and its centre was off by up to 0.12 px on bench_detect's cumcm2008 set (A and B merging at
  * steep tilt), better not found.
  * Returns 0 (no good ellipse), 1, or 2 when the crowded rays were needed. */
-#define CROWDED_MIN_RADIUS_PX 10.0
 static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, double levels[2],
                         const rigcal_image_t *im, const double centre[2], const double axes[2],
                         double angle, int32_t dark_inside, double r_rel)
