@@ -1281,6 +1281,15 @@ static void append_reason(char *buf, size_t cap, const char *text)
 #define AREA_MAX_MINOR_PX 4.5 /* and at least up to this minor semi-axis, whatever the blur */
 #define AREA_MAX_RADIUS 16.0
 
+/* Blobs of mean radius up to AREA_MAX_RADIUS whose outline bends tighter than this many blur
+ * sigmas at the ends of the major axis (radius of curvature b^2 / a) get the intensity model too:
+ * there the edge profile along a ray is no straight step within its own +-3 sigmas, and the strips
+ * of neighbouring rays, fanning out round the bend, share their inner pixels and those pixels'
+ * noise while the weights count them once per strip. The centre's error along the major axis
+ * was then up to 14x the noise bound (bench_detect --set =cumcm2008 --frame 39, id 3: semi-axes
+ * 29 x 6.6 px at 68 deg tilt, blur 1.15: 0.061 px, 0.015 px with the model). */
+#define AREA_THIN_SIGMAS 3.0
+
 /* Blobs of mean radius under AREA_CROWDED_RADIUS px whose outline comes within this many blur
  * sigmas plus AREA_CROWDED_PX of another blob's get the intensity model too, whatever their
  * minor axis: the model leaves out the neighbour's blurred edge (detect_fit_area's mask), which
@@ -1322,10 +1331,12 @@ static rigcal_status_t refine_blob(rigcal_detector_t *d, const rigcal_image_t *i
 {
     rigcal_blob_t *b = &d->blobs[bi];
     const double *lv = d->blob_levels + 2 * bi;
+    const double r = sqrt(b->axes[0] * b->axes[1]);
+    const int narrow = b->axes[1] <= fmax(AREA_MAX_MINOR_SIGMAS * lv[1], AREA_MAX_MINOR_PX) ||
+                       b->axes[1] * b->axes[1] < AREA_THIN_SIGMAS * lv[1] * b->axes[0];
     if (b->ring || !(lv[1] > 0) ||
-        ((b->axes[1] > fmax(AREA_MAX_MINOR_SIGMAS * lv[1], AREA_MAX_MINOR_PX) ||
-          sqrt(b->axes[0] * b->axes[1]) > AREA_MAX_RADIUS) &&
-         !(sqrt(b->axes[0] * b->axes[1]) < AREA_CROWDED_RADIUS &&
+        (!(narrow && r <= AREA_MAX_RADIUS) &&
+         !(r < AREA_CROWDED_RADIUS &&
            near_outline(d, bi, AREA_CROWDED_SIGMAS * lv[1] + AREA_CROWDED_PX))))
         return RIGCAL_STATUS_OK;
     area_fit_t af;
