@@ -84,7 +84,7 @@ struct rigcal_detector {
     size_t blob_levels_cap;
     uint8_t *blob_fit; /* per blob: how its ellipse was fitted, BLOB_FIT_* bits */
     size_t blob_fit_cap;
-    uint8_t area_mask[AREA_MASK_MAX]; /* detect_fit_area's workspace */
+    area_ws_t area_ws; /* detect_fit_area's workspace */
     double edges[2 * MAX_EDGE_POINTS];
     double edge_w[MAX_EDGE_POINTS]; /* each edge point's relative precision */
     /* Grey levels along the rays in single precision (half the workspace): positions stay double,
@@ -1329,8 +1329,8 @@ static rigcal_status_t refine_blob(rigcal_detector_t *d, const rigcal_image_t *i
            near_outline(d, bi, AREA_CROWDED_SIGMAS * lv[1] + AREA_CROWDED_PX))))
         return RIGCAL_STATUS_OK;
     area_fit_t af;
-    if (detect_fit_area(&af, d->area_mask, sizeof d->area_mask, im, b->ellipse, b->axes, b->angle,
-                        lv[0], b->contrast, lv[1]) != RIGCAL_STATUS_OK)
+    if (detect_fit_area(&af, &d->area_ws, im, b->ellipse, b->axes, b->angle, lv[0], b->contrast,
+                        lv[1]) != RIGCAL_STATUS_OK)
         return RIGCAL_STATUS_OK;
     /* A fit that wandered off (another blob's pixels, a failed seed): the edge fit stands. */
     if (hypot(af.centre[0] - b->ellipse[0], af.centre[1] - b->ellipse[1]) > 0.1 * b->axes[1] + 0.5 ||

@@ -76,14 +76,17 @@ typedef struct {
  * ellipse. Seeded by an edge fit (centre, axes, angle) and its levels (`paper` grey level outside,
  * `contrast` paper minus inside, negative for light blobs; `blur` sigma). Pixels within 3 blur +
  * 1 px of anything foreign (a neighbour's or the plate edge's ink beyond the outline) are left
- * out, with their mirror images through the centre; `mask` (room for `mask_cap` bytes) is the
- * workspace for that. RANGE if the window leaves the image or the mask, NOTFOUND for too few
+ * out, with their mirror images through the centre; `ws` is the workspace for that and for the
+ * list of pixels fitted. RANGE if the window leaves the image or the mask, NOTFOUND for too few
  * pixels, NOCONVERGE / DEGENERATE if the fit fails (the seed then stands). */
 #define AREA_MASK_MAX 16384
-rigcal_status_t detect_fit_area(area_fit_t *out, uint8_t *mask, size_t mask_cap,
-                                const rigcal_image_t *image, const double centre[2],
-                                const double axes[2], double angle, double paper, double contrast,
-                                double blur);
+typedef struct {
+    uint8_t mask[AREA_MASK_MAX];      /* the foreign pixels' neighbourhood */
+    int16_t pixels[AREA_MASK_MAX][2]; /* the window's pixels, offsets within the mask */
+} area_ws_t;
+rigcal_status_t detect_fit_area(area_fit_t *out, area_ws_t *ws, const rigcal_image_t *image,
+                                const double centre[2], const double axes[2], double angle,
+                                double paper, double contrast, double blur);
 
 #ifdef __cplusplus
 }
