@@ -136,7 +136,7 @@ void rigcal_detect_params_init(rigcal_detect_params_t *p)
     p->light_blobs = -1;
     p->min_contrast = 30;
     p->min_radius_px = 2;
-    p->max_radius_px = 320;
+    p->max_radius_px = 0;
     p->min_axis_ratio = 0.2;
     p->min_fill = 0.85;
     p->max_residual_px = 0.3;
@@ -153,7 +153,8 @@ void rigcal_detect_params_init(rigcal_detect_params_t *p)
 static int params_ok(const rigcal_detect_params_t *p)
 {
     return p->light_blobs >= -1 && p->light_blobs <= 1 && isfinite(p->min_contrast) &&
-           p->min_contrast >= 0 && p->min_radius_px > 0 && p->max_radius_px >= p->min_radius_px &&
+           p->min_contrast >= 0 && p->min_radius_px > 0 && p->max_radius_px >= 0 &&
+           (p->max_radius_px == 0 || p->max_radius_px >= p->min_radius_px) &&
            isfinite(p->max_radius_px) && p->min_axis_ratio > 0 && p->min_axis_ratio <= 1 &&
            p->min_fill > 0 && p->min_fill <= 1 && p->max_residual_px > 0 &&
            isfinite(p->max_residual_px) && p->max_residual_rel >= 0 &&
@@ -309,6 +310,16 @@ static void colminmax_u8(uint8_t *restrict cmin, uint8_t *restrict cmax, const u
     }
 }
 
+/* The largest circle radius for `im`: max_radius_px, or when that is 0 (automatic) the larger of
+ * 320 px and an eighth of the image's shorter side (a 4 x 3 grid of pitch three radii spans 8
+ * radii across its 3 columns: a phone close-up that fills a 3024 px wide view with it images
+ * circles of r = 378 px). */
+static double max_radius(const rigcal_detect_params_t *p, const rigcal_image_t *im)
+{
+    const int32_t side = im->width < im->height ? im->width : im->height;
+    return p->max_radius_px > 0 ? p->max_radius_px : fmax(320.0, side / 8.0);
+}
+
 /* Per-tile min/max, then (min + max) / 2 over each 3x3 tile neighbourhood where the range
  * reaches the contrast floor (the tile min/max scheme of AprilTag 2: Wang & Olson, IROS 2016,
  * sec. III-B); low-contrast tiles take the nearest contrasted tile's threshold by a two-pass
@@ -442,13 +453,17 @@ static rigcal_status_t threshold_tiles(rigcal_detector_t *d, const rigcal_image_
             }
         }
     }
-    /* A tile's own threshold needs a quarter of the strongest contrast within about 256-320 px
-     * (blocks of 8 x 8 tiles, 4 blocks either side: past the largest circle's radius), else it
-     * takes the nearest contrasted tile's: the ink of a large circle (a 12 Mpx phone photo's
-     * r = 150 px) has JPEG texture of over 30 grey levels, whose own thresholds split the circle
-     * into pieces. hmin and hmax are free again: block maxima, then their neighbourhood's. */
+    /* A tile's own threshold needs a quarter of the strongest contrast within the largest circle
+     * radius (blocks of 8 x 8 tiles, enough blocks either side to reach at least max_radius px),
+     * else it takes the nearest contrasted tile's: the ink of a large circle (a 12 Mpx phone
+     * photo's r = 150-330 px) has JPEG texture of over 30 grey levels, whose own thresholds split
+     * the circle into pieces where its outline is out of reach (ValidationBoof's regular_large
+     * image03: semi-axes 364 x 293 px, split at a reach of 256 px). hmin and hmax are
+     * free again: block maxima, then their neighbourhood's, separably (along block rows into
+     * hmax, then down its columns back into hmin). */
+    const int32_t reach = (int32_t)ceil(max_radius(&d->params, im) / (8 * TILE));
     const int32_t bw = (gw + 7) / 8, bh = (gh + 7) / 8;
-    int32_t *bmax = hmin, *bref = hmax;
+    int32_t *bmax = hmin, *brow = hmax;
     for (int32_t b = 0; b < bw * bh; b++)
         bmax[b] = 0;
     for (int32_t ty = 0; ty < gh; ty++) {
@@ -457,17 +472,25 @@ static rigcal_status_t threshold_tiles(rigcal_detector_t *d, const rigcal_image_
         for (int32_t tx = 0; tx < gw; tx++)
             br[tx / 8] = -dr[tx] > br[tx / 8] ? -dr[tx] : br[tx / 8];
     }
+    for (int32_t by = 0; by < bh; by++) {
+        const int32_t *row = bmax + (size_t)by * bw;
+        for (int32_t bx = 0; bx < bw; bx++) {
+            int32_t m = 0;
+            for (int32_t xx = bx > reach ? bx - reach : 0; xx <= bx + reach && xx < bw; xx++)
+                m = row[xx] > m ? row[xx] : m;
+            brow[(size_t)by * bw + bx] = m;
+        }
+    }
     for (int32_t by = 0; by < bh; by++)
         for (int32_t bx = 0; bx < bw; bx++) {
             int32_t m = 0;
-            for (int32_t yy = by > 4 ? by - 4 : 0; yy <= by + 4 && yy < bh; yy++)
-                for (int32_t xx = bx > 4 ? bx - 4 : 0; xx <= bx + 4 && xx < bw; xx++)
-                    m = bmax[(size_t)yy * bw + xx] > m ? bmax[(size_t)yy * bw + xx] : m;
-            bref[(size_t)by * bw + bx] = m;
+            for (int32_t yy = by > reach ? by - reach : 0; yy <= by + reach && yy < bh; yy++)
+                m = brow[(size_t)yy * bw + bx] > m ? brow[(size_t)yy * bw + bx] : m;
+            bmax[(size_t)by * bw + bx] = m;
         }
     for (int32_t ty = 0; ty < gh; ty++) {
         int32_t *dr = dist + (size_t)ty * gw;
-        const int32_t *br = bref + (size_t)(ty / 8) * bw;
+        const int32_t *br = bmax + (size_t)(ty / 8) * bw;
         for (int32_t tx = 0; tx < gw; tx++) {
             if (dr[tx] >= 0)
                 continue;
@@ -961,14 +984,23 @@ static void moment_ellipse(double axes[2], double *angle, const double m[3])
 #define BLOB_FIT_AREA 1u
 #define BLOB_FIT_CROWDED 2u
 
+/* The ellipse of a fit that failed the quality filters yet is the blob's: fit_boundary casts the
+ * rays again from it. n_edges 0: none yet. */
+typedef struct {
+    double centre[2], axes[2], angle;
+    int32_t n_edges;
+} recast_seed_t;
+
 /* Edges + conic fit of one ellipse-like boundary; 1 if it is a good ellipse. The residual limit
  * relative to size uses `r_rel` px (0: the fitted ellipse's own radius; a ring's hole passes its
  * outline's, as the print's texture is that of the whole disc). `refine`, `crowded` and
- * `n_crowded`: as detect_edges_impl. */
+ * `n_crowded`: as detect_edges_impl. `recast` (may be NULL) keeps the fitted ellipse with the
+ * most edge points among the calls whose fit is the blob's. */
 static int fit_boundary_once(rigcal_detector_t *d, rigcal_blob_t *blob, double levels[2],
                              const rigcal_image_t *im, const double centre[2],
                              const double axes[2], double angle, int32_t dark_inside, double r_rel,
-                             int32_t refine, int32_t crowded, size_t *n_crowded)
+                             int32_t refine, int32_t crowded, size_t *n_crowded,
+                             recast_seed_t *recast)
 {
     size_t n = 0, n_mirrored = 0;
     double contrast = 0;
@@ -982,19 +1014,26 @@ static int fit_boundary_once(rigcal_detector_t *d, rigcal_blob_t *blob, double l
                      RIGCAL_STATUS_OK)
         return 0;
     blob->contrast = dark_inside ? contrast : -contrast;
+    /* The fitted ellipse must be the blob's, not something the rays wandered to. */
+    const double ra = blob->axes[0] / axes[0], rb = blob->axes[1] / axes[1];
+    const double dc = hypot(blob->ellipse[0] - centre[0], blob->ellipse[1] - centre[1]);
+    if (!(ra > 0.7 && ra < 1.4 && rb > 0.7 && rb < 1.4 && dc < 0.25 * axes[1] + 1.0))
+        return 0;
+    if (recast && blob->n_edges > recast->n_edges) {
+        memcpy(recast->centre, blob->ellipse, sizeof recast->centre);
+        memcpy(recast->axes, blob->axes, sizeof recast->axes);
+        recast->angle = blob->angle;
+        recast->n_edges = blob->n_edges;
+    }
     /* Most rays must find the edge (their mirrors, dropped for symmetry alone, count as found). */
     if (10 * ((size_t)blob->n_edges + n_mirrored) < 7 * edge_ray_count(blob->axes, MAX_EDGE_POINTS))
         return 0;
     const double r_fit = r_rel > 0 ? r_rel : sqrt(blob->axes[0] * blob->axes[1]);
-    if (!(blob->residual_px <= fmax(d->params.max_residual_px, d->params.max_residual_rel * r_fit)))
-        return 0;
-    /* The fitted ellipse must be the blob's, not something the rays wandered to. */
-    const double ra = blob->axes[0] / axes[0], rb = blob->axes[1] / axes[1];
-    const double dc = hypot(blob->ellipse[0] - centre[0], blob->ellipse[1] - centre[1]);
-    return ra > 0.7 && ra < 1.4 && rb > 0.7 && rb < 1.4 && dc < 0.25 * axes[1] + 1.0;
+    return blob->residual_px <= fmax(d->params.max_residual_px, d->params.max_residual_rel * r_fit);
 }
 
 #define CROWDED_MIN_RADIUS_PX 10.0 /* see fit_boundary */
+#define RECAST_MIN_OFF_PX 1.5 /* see fit_boundary */
 
 /* fit_boundary_once with the blurred-edge model, else with the mid-level crossings alone: an
  * edge that is no blurred step (a camera's sharpening halo, a circle printed with a dark outline,
@@ -1010,24 +1049,51 @@ static int fit_boundary_once(rigcal_detector_t *d, rigcal_blob_t *blob, double l
  * a packed target (crowded_edges): on a small blob the cut profiles keep a pixel or two of edge,
  * and its centre was off by up to 0.12 px on bench_detect's cumcm2008 set (A and B merging at
  * steep tilt), better not found.
- * Returns 0 (no good ellipse), 1, or 2 when the crowded rays were needed. */
-static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, double levels[2],
-                        const rigcal_image_t *im, const double centre[2], const double axes[2],
-                        double angle, int32_t dark_inside, double r_rel)
+ * Returns 0 (no good ellipse), 1, or 2 when the crowded rays were needed. `recast` (may be
+ * NULL): as fit_boundary_once. */
+static int fit_boundary_from(rigcal_detector_t *d, rigcal_blob_t *blob, double levels[2],
+                             const rigcal_image_t *im, const double centre[2],
+                             const double axes[2], double angle, int32_t dark_inside, double r_rel,
+                             recast_seed_t *recast)
 {
     size_t n_crowded = 0;
     if (fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel, 1, 0,
-                          &n_crowded) ||
-        fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel, 0, 0, NULL))
+                          &n_crowded, recast) ||
+        fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel, 0, 0, NULL,
+                          recast))
         return 1;
     if (n_crowded == 0 || !(d->crowded || sqrt(axes[0] * axes[1]) >= CROWDED_MIN_RADIUS_PX))
         return 0;
     return fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel, 1, 1,
-                             NULL) ||
+                             NULL, recast) ||
                    fit_boundary_once(d, blob, levels, im, centre, axes, angle, dark_inside, r_rel,
-                                     0, 1, NULL)
+                                     0, 1, NULL, recast)
                ? 2
                : 0;
+}
+
+/* fit_boundary_from the moment ellipse, then, when that fails on a blob of mean radius
+ * CROWDED_MIN_RADIUS_PX or more, once more from the ellipse its edges did fit if that lies over
+ * RECAST_MIN_OFF_PX from the moment ellipse: the rays search only +-4.5 px about their ellipse,
+ * and a flaw of a large blob's component moves its moment ellipse farther (glare bitten out of a
+ * close-up's glossy ink at the outline, ValidationBoof's regular_large image01: 5-11 px, so most
+ * rays see ink or paper alone), while the rays that did cross the outline fit it. */
+static int fit_boundary(rigcal_detector_t *d, rigcal_blob_t *blob, double levels[2],
+                        const rigcal_image_t *im, const double centre[2], const double axes[2],
+                        double angle, int32_t dark_inside, double r_rel)
+{
+    recast_seed_t seed = {{0, 0}, {0, 0}, 0, 0};
+    const int large = sqrt(axes[0] * axes[1]) >= CROWDED_MIN_RADIUS_PX;
+    const int fitted = fit_boundary_from(d, blob, levels, im, centre, axes, angle, dark_inside,
+                                         r_rel, large ? &seed : NULL);
+    if (fitted || seed.n_edges == 0)
+        return fitted;
+    const double off = hypot(seed.centre[0] - centre[0], seed.centre[1] - centre[1]) +
+                       fmax(fabs(seed.axes[0] - axes[0]), fabs(seed.axes[1] - axes[1]));
+    return off > RECAST_MIN_OFF_PX ? fit_boundary_from(d, blob, levels, im, seed.centre,
+                                                       seed.axes, seed.angle, dark_inside, r_rel,
+                                                       NULL)
+                                   : 0;
 }
 
 /* Whether a ring blob's hole, whose edges could not be fitted, has the outline's shape: the
@@ -1159,12 +1225,12 @@ static rigcal_status_t make_blobs(rigcal_detector_t *d, const rigcal_image_t *im
     const rigcal_detect_params_t *p = &d->params;
     d->n_blobs = 0;
     const double t0 = now_ms();
-    const double margin = p->border_margin_px;
+    const double margin = p->border_margin_px, r_max = max_radius(p, im);
     for (size_t k = 0; k < d->n_comps; k++) {
         const rigcal_component_t *c = &d->comps[k];
         const double filled = c->filled_area;
         const double r_eq = sqrt(filled / M_PI);
-        if (r_eq < p->min_radius_px || r_eq > p->max_radius_px || c->area < 12) {
+        if (r_eq < p->min_radius_px || r_eq > r_max || c->area < 12) {
             fc->rejected_size++;
             continue;
         }

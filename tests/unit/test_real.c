@@ -65,15 +65,18 @@ static const rset_t sets[] = {
     /* the whole target in all 4 (the miss, image04, checked by eye) */
     {"validationboof_circle_detection_labeled/asym_distant", NULL, "agrid:5x4:30:10", LAB_CENTRES,
      NULL, 4, 4, -1},
-    /* Close-ups; all 6 show the whole target (checked by eye). Missed: image04 (a lattice of
-     * 19, position ambiguous: one circle lost, not yet looked into). image01's right circle of
-     * the second row, at (2538, 1076) px, whose specular glare bites its threshold component
-     * (fill 0.82 < min_fill 0.85), is found since the convex-hull retry of broken outlines and
-     * the crowded-ray fallback for blobs over 10 px came together (not told apart). The hand labels are clicks
-     * off by up to 26 px on these r ~150 px circles (image01's circle 18: our centre at the
-     * middle of the ellipse by eye, the label 24 px right of it), so the RMS is mostly theirs */
+    /* Close-ups; all 6 show the whole target (checked by eye), all 6 found, measured. image04's
+     * upper right circle, at (1724, 452) px, was lost (a lattice of 19, position ambiguous): glare
+     * bit its threshold component, whose moment ellipse lay 8 px off the outline, beyond the edge
+     * rays' +-4.5 px; the rays are cast again from the ellipse the found edges fit. image01's
+     * right circle of the second row, at (2538, 1076) px, whose specular glare bites its threshold
+     * component (fill 0.82 < min_fill 0.85), is found since the convex-hull retry of broken
+     * outlines and the crowded-ray fallback for blobs over 10 px came together (not told apart).
+     * The hand labels are clicks off by up to 26 px on these r ~150 px circles (image01's circle
+     * 18: our centre at the middle of the ellipse by eye, the label 24 px right of it), so the RMS
+     * is mostly theirs */
     {"validationboof_circle_detection_labeled/asym_large", NULL, "agrid:5x4:30:10", LAB_CENTRES,
-     NULL, 6, 5, -1},
+     NULL, 6, 6, -1},
     /* all found */
     {"validationboof_circle_detection_labeled/regular_distant", NULL, "grid:4x3:60:20",
      LAB_ELLIPSES, NULL, 5, 5, -1},
@@ -87,13 +90,17 @@ static const rset_t sets[] = {
     {"validationboof_circle_detection_labeled/regular_fisheye", NULL, "grid:4x3:60:20",
      LAB_ELLIPSES, NULL, 5, 0, -1},
     /* All 7 show the whole grid (checked by eye: 01, 02, 03, 07 close-ups with r ~ 150-350 px
-     * circles, 04, 05, 06 distant). Found: image02, 04, 05, 06. Missed, each a lattice one or
-     * two circles short that is then position ambiguous: image01 (10 of 12: specular glare on
-     * the glossy ink of the upper circles splits their threshold components, fill 0.76 and 0.83
-     * < min_fill 0.85), image03 (11 of 12: its largest circles, r ~ 350 px by eye, exceed
-     * max_radius_px) and image07 (11 of 12, not yet looked into). */
+     * circles, 04, 05, 06 distant): all 7 found, measured. The former misses, each a lattice one
+     * or two circles short and so position ambiguous: image01 (10 of 12) and image07 (11 of 12),
+     * where glare on the glossy ink at a circle's outline bit its threshold component and moved
+     * its moment ellipse 5-18 px off the outline, beyond the edge rays' +-4.5 px (image01's upper
+     * circles, fill 0.76 and 0.83, were already found through the convex-hull retry): the rays
+     * are cast again from the ellipse the found edges fit. image03 (11 of 12): its largest
+     * circle, semi-axes 364 x 293 px, was split inside by the threshold, whose contrast
+     * neighbourhood reached 256 px; it now reaches max_radius_px, automatic from
+     * the image size (378 px here). */
     {"validationboof_circle_detection_labeled/regular_large", NULL, "grid:4x3:60:20", LAB_ELLIPSES,
-     NULL, 7, 4, -1},
+     NULL, 7, 7, -1},
     /* 2.png has the origin dot on the image border (a partial view): no count required */
     {"rct_modified_circlegrid_10x10/images", NULL, "@rosi_modified_circlegrid_10x10.txt", LAB_NONE,
      NULL, 15, -1, -1},

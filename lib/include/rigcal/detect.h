@@ -187,10 +187,10 @@ RIGCAL_API rigcal_status_t rigcal_blobs_undistort(rigcal_blob_t *out, size_t *n_
  *   1. threshold   a local threshold from tile min/max (survives vignetting, uneven light,
  *                  backlit plates): each 8x8 tile gets (min + max) / 2 over its 3x3 tile
  *                  neighbourhood where that range is at least `min_contrast` and a quarter of the
- *                  largest range within about 256 px, and low-contrast tiles (inside large
- *                  circles, plain paper) inherit the nearest contrasted tile's threshold, so
- *                  discs up to any radius are segmented whole (the ink's own texture does not
- *                  split them);
+ *                  largest range within max_radius_px (at least), and low-contrast tiles
+ *                  (inside large circles, plain paper) inherit the nearest contrasted tile's
+ *                  threshold, so discs up to that radius are segmented whole (the ink's own
+ *                  texture does not split them);
  *   2. components  run-length connected components (4-connected) of dark (or light) pixels,
  *                  with their holes (light components enclosed by one blob: rings);
  *   3. filters     area, fill ratio against the moment ellipse, border contact;
@@ -200,7 +200,9 @@ RIGCAL_API rigcal_status_t rigcal_blobs_undistort(rigcal_blob_t *out, size_t *n_
  *                  (a linear illumination across it, whose blur-induced shift of the edge is
  *                  corrected); a blob whose fit fails the quality filters is fitted again
  *                  from the mid-level crossings alone (edges that are no blurred step: a
- *                  sharpening halo, a circle printed with a dark outline);
+ *                  sharpening halo, a circle printed with a dark outline); a blob of 10 px
+ *                  radius or more whose fits all fail is cast again from the ellipse its edges
+ *                  fitted when that lies off the moment ellipse (a component bitten by glare);
  *   5. fit         conic fit (Halir-Flusser's stable form of Fitzgibbon's direct ellipse fit on
  *                  Hartley-normalised points, then Levenberg-Marquardt on Sampson distances,
  *                  each point weighted by its precision), residual, centre covariance,
@@ -237,8 +239,10 @@ typedef struct {
     double min_contrast;
     double min_radius_px;   /* smallest circle image (geometric mean of semi-axes), default 2 (a
                                4 px circle seen at 75 degrees) */
-    /* largest, default 320: the reach of stage 1's contrast neighbourhood (256-320 px), within
-     * which a disc's ink is kept whole (a 12 Mpx phone close-up images circles of r = 250-300) */
+    /* Largest circle image (radius of the blob's area), px; also the reach of stage 1's contrast
+     * neighbourhood, within which a disc's ink is kept whole. 0 (default): automatic, the larger
+     * of 320 and an eighth of the image's shorter side (378 px on a 12 Mpx phone photo, whose
+     * close-ups image circles of r = 150-330 px). */
     double max_radius_px;
     double min_axis_ratio;  /* smallest minor/major axis ratio (0.2 ~ 78 deg tilt), default 0.2 */
     double min_fill;        /* smallest blob area / moment-ellipse area, default 0.85 */
