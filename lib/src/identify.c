@@ -16,6 +16,13 @@
  * or by kind, to be told apart. */
 #define SIZE_TOL 0.18
 #define ANISO_TOL 1.30
+/* A lens that compresses the view towards its rim (a fisheye) changes the circles' images faster
+ * than any local homography predicts. The second, relaxed pass for targets of one circle kind
+ * (nothing to tell apart by shape) takes shapes as loosely as the point-set matcher's first guess
+ * (loose_shape) and leaves the decision to a global check (radial_consistent). */
+#define LOOSE_SIZE_MIN 0.5
+#define LOOSE_SIZE_MAX 2.0
+#define LOOSE_ANISO 2.2
 #define RING_RATIO_TOL 0.12
 /* Printed dots may image smaller or larger than their nominal size relative to the pitch (ink
  * spread, the threshold's mid level, blur): on targets whose dots have one size (rings apart), a
@@ -203,6 +210,7 @@ typedef struct {
     const iblob_t *b;
     size_t nb;
     int sign; /* required sign of det d(image)/d(target) for a mirror-free view */
+    int relaxed; /* the relaxed pass (LOOSE_*): shapes loosely, whole target, radial_consistent */
     iclass_t cls[MAX_CLASSES];
     int ncls;
     int *circle_cls;
@@ -308,8 +316,14 @@ static int blob_class(const ictx_t *x, size_t bi, const double e_reg[3], double 
 {
     const iblob_t *b = &x->b[bi];
     double size, aniso;
-    if (ig_shape_compare(&size, &aniso, e_reg, b->e) || aniso > ANISO_TOL)
+    if (ig_shape_compare(&size, &aniso, e_reg, b->e) ||
+        aniso > (x->relaxed ? LOOSE_ANISO : ANISO_TOL))
         return -1;
+    if (x->relaxed) {
+        /* one circle kind, a plain dot (the relaxed pass runs only then) */
+        double ratio = size / ink;
+        return !b->ring && ratio > LOOSE_SIZE_MIN && ratio < LOOSE_SIZE_MAX ? 0 : -1;
+    }
     int found = -1;
     for (int q = 0; q < x->ncls; q++) {
         const iclass_t *c = &x->cls[q];
@@ -821,7 +835,9 @@ static void patch_grow(ipatch_t *P, const ilat_t *L, const ictx_t *x, uint8_t *c
         if (!(sp > 0.0))
             continue;
         int cls = -1;
-        int32_t bi = match_at(&cls, x, claimed, pred, e, P->ink, x->max_err * sp);
+        /* relaxed: up to half the spacing, where the cell's lattice neighbours begin */
+        int32_t bi =
+            match_at(&cls, x, claimed, pred, e, P->ink, (x->relaxed ? 0.5 : x->max_err) * sp);
         if (bi >= 0)
             patch_label(P, L, claimed, i, j, bi, cls);
     }
@@ -854,6 +870,10 @@ static void patch_regrow(ipatch_t *P, const ilat_t *L, const ictx_t *x, uint8_t 
  * that fail (all checks see the same labels). Returns 0, or -1 out of memory. */
 static int patch_verify(ipatch_t *P, const ilat_t *L, const ictx_t *x, uint8_t *claimed)
 {
+    /* the relaxed pass's local predictions are what the lens breaks: radial_consistent checks
+     * the whole labelling instead */
+    if (x->relaxed)
+        return 0;
     imark_t mark = ws_mark(x->ws);
     uint8_t *bad = ws_calloc(x->ws, P->nl + 1, 1);
     if (!bad)
@@ -920,8 +940,10 @@ static int seed_try(ipatch_t *P, const ilat_t *L, const ictx_t *x, uint8_t *clai
         if (j == i || claimed[j])
             continue;
         double size, aniso;
-        if (ig_shape_compare(&size, &aniso, b->e, x->b[j].e) || aniso > ANISO_TOL || size < 0.6 ||
-            size > 1.67)
+        if (ig_shape_compare(&size, &aniso, b->e, x->b[j].e))
+            continue;
+        if (x->relaxed ? aniso > LOOSE_ANISO || size < LOOSE_SIZE_MIN || size > LOOSE_SIZE_MAX
+                       : aniso > ANISO_TOL || size < 0.6 || size > 1.67)
             continue;
         double dx = x->b[j].c[0] - b->c[0], dy = x->b[j].c[1] - b->c[1];
         double mm0 = 0.5 * (b->m[0] + x->b[j].m[0]), mm1 = 0.5 * (b->m[1] + x->b[j].m[1]),
@@ -1141,6 +1163,41 @@ static int labels_consistent(const ictx_t *x, const int32_t *label, const double
     return 1;
 }
 
+/* The relaxed pass's check of a labelling of every circle: one homography and one radial term
+ * (ig_radial_homography_residuals: the division model with a free centre, 11 parameters) must
+ * place every blob as tightly as patch_verify's neighbours do, within twice FINAL_TOL of its
+ * radius (at least FINAL_TOL_PX). A lens bends the lattice smoothly about one centre; a blob off
+ * its circle's image (clutter taken in, a cell skipped) bends it locally, which 11 parameters
+ * over all the circles cannot follow. Returns 1 when consistent, 0 when not, -1 out of memory. */
+static int radial_consistent(const ictx_t *x, const int32_t *label)
+{
+    imark_t mark = ws_mark(x->ws);
+    double(*src)[2] = ws_alloc(x->ws, x->nc * sizeof *src);
+    double(*dst)[2] = ws_alloc(x->ws, x->nc * sizeof *dst);
+    double *res = ws_alloc(x->ws, x->nc * sizeof *res);
+    double *scratch = ws_alloc(x->ws, 14 * x->nc * sizeof *scratch);
+    if (!src || !dst || !res || !scratch) {
+        ws_release(x->ws, mark);
+        return -1;
+    }
+    int ok = 1;
+    for (size_t k = 0; k < x->nc && ok; k++) {
+        ok = label[k] >= 0;
+        if (ok) {
+            src[k][0] = x->circles[k].x;
+            src[k][1] = x->circles[k].y;
+            dst[k][0] = x->b[label[k]].c[0];
+            dst[k][1] = x->b[label[k]].c[1];
+        }
+    }
+    ok = ok && ig_radial_homography_residuals(res, (const double(*)[2])src,
+                                              (const double(*)[2])dst, x->nc, scratch) == 0;
+    for (size_t k = 0; k < x->nc && ok; k++)
+        ok = res[k] <= fmax(FINAL_TOL_PX, 2.0 * FINAL_TOL * x->b[label[k]].s);
+    ws_release(x->ws, mark);
+    return ok;
+}
+
 /* Distance from each circle to its nearest neighbour on the target, mm. */
 static int nearest_mm(double **out, const ictx_t *x)
 {
@@ -1338,6 +1395,18 @@ static rigcal_status_t identify_lattice(int32_t *out, rigcal_identify_result_t *
         st = RIGCAL_STATUS_NOTFOUND;
         goto done;
     }
+    if (x->relaxed && (nsym == 1 || nunique == 1)) {
+        int rc = radial_consistent(x, nsym == 1 ? symlab : lab[0]);
+        if (rc < 0)
+            goto done;
+        if (!rc) {
+            snprintf(res->reason, sizeof res->reason,
+                     "not found: no lattice of the whole target fits one homography and one "
+                     "radial term");
+            st = RIGCAL_STATUS_NOTFOUND;
+            goto done;
+        }
+    }
     if (nsym == 1) {
         for (size_t k = 0; k < x->nc; k++)
             out[k] = symlab[k];
@@ -1351,7 +1420,8 @@ static rigcal_status_t identify_lattice(int32_t *out, rigcal_identify_result_t *
     }
     if (nunique >= 2) {
         int merged = 0;
-        if (nunique == 2) {
+        /* the relaxed pass takes the whole target in one patch only */
+        if (nunique == 2 && !x->relaxed) {
             int disjoint = 1;
             for (size_t k = 0; k < x->nc; k++) {
                 if (lab[0][k] >= 0 && lab[1][k] >= 0)
@@ -1914,9 +1984,22 @@ rigcal_status_t rigcal_identify_ws(rigcal_identify_workspace_t *workspace, int32
     int lat = x.info.layout != RIGCAL_TARGET_CUMCM2008 ? lattice_build(&L, &x) : -1;
     if (lat == -2)
         goto done;
-    if (lat == 0)
+    if (lat == 0) {
         st = identify_lattice(blob_of_circle, result, &x, &L);
-    else
+        /* Fails where a lens bends the lattice beyond the local predictions; a target of one
+         * circle kind seen whole may still be found by the relaxed pass. Its result is kept
+         * only when it is complete: otherwise the first pass's reason stands. */
+        if (st == RIGCAL_STATUS_NOTFOUND && x.ncls == 1 && !x.cls[0].ring && !x.continues) {
+            rigcal_identify_result_t relaxed;
+            memset(&relaxed, 0, sizeof relaxed);
+            x.relaxed = 1;
+            rigcal_status_t st2 = identify_lattice(blob_of_circle, &relaxed, &x, &L);
+            if (st2 == RIGCAL_STATUS_NOMEM || (st2 == RIGCAL_STATUS_OK && relaxed.complete)) {
+                *result = relaxed;
+                st = st2;
+            }
+        }
+    } else
         st = identify_points(blob_of_circle, result, &x);
     if (st == RIGCAL_STATUS_NOTFOUND || st == RIGCAL_STATUS_NOMEM) {
         for (size_t k = 0; k < x.nc; k++)

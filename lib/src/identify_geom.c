@@ -245,3 +245,137 @@ void ig_invsqrt2(double out[3], const double m[3])
     out[1] = -s[1] / d;
     out[2] = s[0] / d;
 }
+
+/* The residuals f (2n, normalised units) of the homography fitted from src to the points dst
+ * (normalised) undistorted by p = (cx, cy, lambda); u receives the undistorted points. */
+static int radial_eval(double *f, double (*u)[2], const double p[3], const double (*src)[2],
+                       const double (*dst)[2], size_t n)
+{
+    for (size_t k = 0; k < n; k++) {
+        double dx = dst[k][0] - p[0], dy = dst[k][1] - p[1];
+        double q = p[2] * (dx * dx + dy * dy);
+        /* beyond these the model folds over (its radial magnification changes sign) */
+        if (!(1.0 + q > 0.0) || !(1.0 - q > 0.0))
+            return -1;
+        u[k][0] = p[0] + dx / (1.0 + q);
+        u[k][1] = p[1] + dy / (1.0 + q);
+    }
+    double h[9];
+    if (ig_homography_fit(h, src, (const double(*)[2])u, NULL, n))
+        return -1;
+    for (size_t k = 0; k < n; k++) {
+        double pr[2];
+        if (ig_homography_apply(pr, h, src[k][0], src[k][1]))
+            return -1;
+        f[2 * k] = pr[0] - u[k][0];
+        f[2 * k + 1] = pr[1] - u[k][1];
+    }
+    return 0;
+}
+
+static double sum_sq(const double *f, size_t m)
+{
+    double s = 0.0;
+    for (size_t k = 0; k < m; k++)
+        s += f[k] * f[k];
+    return s;
+}
+
+int ig_radial_homography_residuals(double *res, const double (*src)[2], const double (*dst)[2],
+                                   size_t n, double *scratch)
+{
+    if (n < 6)
+        return -1;
+    /* normalised image points: centroid at 0, RMS distance 1 */
+    double m[2] = {0.0, 0.0}, s = 0.0;
+    for (size_t k = 0; k < n; k++) {
+        m[0] += dst[k][0];
+        m[1] += dst[k][1];
+    }
+    m[0] /= (double)n;
+    m[1] /= (double)n;
+    for (size_t k = 0; k < n; k++)
+        s += (dst[k][0] - m[0]) * (dst[k][0] - m[0]) + (dst[k][1] - m[1]) * (dst[k][1] - m[1]);
+    s = sqrt(s / (double)n);
+    if (!(s > 0.0) || !isfinite(s))
+        return -1;
+    double(*d)[2] = (double(*)[2])scratch;
+    double(*u)[2] = (double(*)[2])(scratch + 2 * n);
+    double *f = scratch + 4 * n, *ft = scratch + 6 * n, *jc = scratch + 8 * n; /* jc: 3 x 2n */
+    for (size_t k = 0; k < n; k++) {
+        d[k][0] = (dst[k][0] - m[0]) / s;
+        d[k][1] = (dst[k][1] - m[1]) / s;
+    }
+    const double(*dc)[2] = (const double(*)[2])d;
+    /* starts: no distortion, and barrel distortion of two strengths about the points' centroid
+     * (at lambda = 0 the centre has no effect, so Gauss-Newton could not move it from there) */
+    const double starts[3] = {0.0, -0.05, -0.2};
+    double best[3] = {0.0, 0.0, 0.0}, best_cost = INFINITY;
+    for (int st = 0; st < 3; st++) {
+        double p[3] = {0.0, 0.0, starts[st]};
+        if (radial_eval(f, u, p, src, dc, n))
+            continue;
+        double cost = sum_sq(f, 2 * n), mu = -1.0;
+        for (int it = 0; it < 60 && st > 0; it++) {
+            double ata[9] = {0}, atb[3] = {0};
+            int ok = 1;
+            for (int a = 0; a < 3 && ok; a++) {
+                double pa[3] = {p[0], p[1], p[2]};
+                const double step = 1e-6 * (a < 2 ? 1.0 : fmax(fabs(p[2]), 0.01));
+                pa[a] += step;
+                ok = radial_eval(ft, u, pa, src, dc, n) == 0;
+                for (size_t k = 0; ok && k < 2 * n; k++)
+                    jc[(size_t)a * 2 * n + k] = (ft[k] - f[k]) / step;
+            }
+            if (!ok)
+                break;
+            for (int a = 0; a < 3; a++) {
+                for (int b = 0; b < 3; b++)
+                    for (size_t k = 0; k < 2 * n; k++)
+                        ata[a * 3 + b] += jc[(size_t)a * 2 * n + k] * jc[(size_t)b * 2 * n + k];
+                for (size_t k = 0; k < 2 * n; k++)
+                    atb[a] -= jc[(size_t)a * 2 * n + k] * f[k];
+            }
+            if (mu < 0.0)
+                mu = 1e-3 * (ata[0] + ata[4] + ata[8]) / 3.0;
+            int improved = 0;
+            for (int tries = 0; tries < 12 && !improved; tries++) {
+                double a2[9], b2[3] = {atb[0], atb[1], atb[2]};
+                memcpy(a2, ata, sizeof a2);
+                for (int a = 0; a < 3; a++)
+                    a2[a * 4] += mu * fmax(ata[a * 4], 1e-12);
+                if (ig_solve(a2, b2, 3))
+                    break;
+                double pt[3] = {p[0] + b2[0], p[1] + b2[1], p[2] + b2[2]};
+                if (radial_eval(ft, u, pt, src, dc, n) == 0 && sum_sq(ft, 2 * n) < cost) {
+                    double gain = cost - sum_sq(ft, 2 * n);
+                    memcpy(p, pt, sizeof p);
+                    memcpy(f, ft, 2 * n * sizeof *f);
+                    cost -= gain;
+                    mu /= 3.0;
+                    improved = 1;
+                    if (gain < 1e-12 * cost)
+                        it = 60;
+                } else {
+                    mu *= 4.0;
+                }
+            }
+            if (!improved)
+                break;
+        }
+        if (cost < best_cost) {
+            best_cost = cost;
+            memcpy(best, p, sizeof best);
+        }
+    }
+    if (!isfinite(best_cost) || radial_eval(f, u, best, src, dc, n))
+        return -1;
+    for (size_t k = 0; k < n; k++) {
+        double dx = d[k][0] - best[0], dy = d[k][1] - best[1];
+        double q = best[2] * (dx * dx + dy * dy);
+        /* tangential 1 / (1 + q) and radial (1 - q) / (1 + q)^2 magnification */
+        double mag = sqrt((1.0 - q) / ((1.0 + q) * (1.0 + q) * (1.0 + q)));
+        res[k] = s * ig_len(f[2 * k], f[2 * k + 1]) / mag;
+    }
+    return 0;
+}

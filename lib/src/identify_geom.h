@@ -56,4 +56,14 @@ int ig_shape_compare(double *size, double *aniso, const double a[3], const doubl
 void ig_sqrt2(double out[3], const double m[3]);
 void ig_invsqrt2(double out[3], const double m[3]);
 
+/* Fits "a homography, then one radial term" to n >= 6 correspondences: the division model
+ * u = c + (d - c) / (1 + lambda |d - c|^2) (Fitzgibbon, "Simultaneous linear estimation of multiple
+ * view geometry and lens distortion", CVPR 2001) takes each image point dst[k] to u_k, and a
+ * homography takes src[k] to u_k; the centre c and lambda are found by damped Gauss-Newton over
+ * the homography's algebraic fit. `res` receives each point's residual, in image pixels to first
+ * order (the undistorted residual over the division model's local magnification there).
+ * `scratch` holds 14 n doubles. Returns 0, or -1 for degenerate input. */
+int ig_radial_homography_residuals(double *res, const double (*src)[2], const double (*dst)[2],
+                                   size_t n, double *scratch);
+
 #endif

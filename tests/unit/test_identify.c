@@ -1232,6 +1232,56 @@ static void test_identify_distorted_grid_issue3(void **state)
     rigcal_target_destroy(t);
 }
 
+/* Issue 3: the 4x3 grid of regular_fisheye/image00.jpg (a circular fisheye, 320x360), as the
+ * detector fits its blobs (ellipse centre, semi-axes, angle), listed in circle order. The outer
+ * column is compressed to 0.68-0.80 of the size its neighbours predict, so the first lattice
+ * pass finds nothing; the relaxed pass labels every circle, each by its own blob, in one of the
+ * grid's 2 turns. The same blobs with one interior blob moved by a fifth of the spacing (7.5 px,
+ * within the relaxed growth's half spacing) no smooth lens bends the lattice to: not found. */
+static void test_identify_fisheye_grid_issue3(void **state)
+{
+    (void)state;
+    rigcal_target_t *t = NULL;
+    assert_int_equal(rigcal_target_create_grid(&t, RIGCAL_TARGET_GRID, 4, 3, 60, 20),
+                     RIGCAL_STATUS_OK);
+    size_t n;
+    rigcal_target_circles(t, &n);
+    assert_int_equal(n, 12);
+    static const double fit[12][5] = {
+        {228.03, 122.45, 10.86, 6.76, 1.060},  {231.90, 155.14, 11.33, 7.64, 1.514},
+        {230.23, 188.67, 10.89, 6.93, -1.135}, {199.15, 118.85, 12.47, 9.70, 0.679},
+        {202.60, 155.83, 13.20, 11.60, 1.424}, {201.58, 193.58, 12.35, 9.92, -0.830},
+        {161.92, 118.49, 12.84, 11.19, -0.002}, {163.38, 156.81, 14.19, 13.68, -0.115},
+        {164.51, 196.02, 13.29, 11.03, -0.037}, {125.07, 122.03, 12.05, 9.62, -0.820},
+        {124.62, 158.42, 13.03, 11.15, -1.548}, {127.37, 195.12, 12.17, 9.77, 0.706},
+    };
+    rigcal_blob_t b[12];
+    memset(b, 0, sizeof b);
+    for (size_t k = 0; k < 12; k++) {
+        b[k].ellipse[0] = fit[k][0];
+        b[k].ellipse[1] = fit[k][1];
+        b[k].axes[0] = fit[k][2];
+        b[k].axes[1] = fit[k][3];
+        b[k].angle = fit[k][4];
+    }
+    int32_t lab[12];
+    rigcal_identify_result_t res;
+    assert_int_equal(rigcal_identify(lab, 12, &res, b, 12, t, NULL), RIGCAL_STATUS_OK);
+    assert_true(res.complete);
+    assert_true(res.orientation_by_convention);
+    int same = 1, turned = 1;
+    for (int32_t k = 0; k < 12; k++) {
+        same = same && lab[k] == k;
+        turned = turned && lab[k] == 11 - k;
+    }
+    assert_true(same || turned);
+    b[4].ellipse[0] += 7.5;
+    assert_int_equal(rigcal_identify(lab, 12, &res, b, 12, t, NULL), RIGCAL_STATUS_NOTFOUND);
+    for (size_t k = 0; k < 12; k++)
+        assert_int_equal(lab[k], -1);
+    rigcal_target_destroy(t);
+}
+
 /* The workspace: the same labels as without one, call after call, and bad arguments. */
 static void test_identify_workspace_reused(void **state)
 {
@@ -1342,6 +1392,7 @@ int main(void)
         cmocka_unit_test(test_identify_continued_plate),
         cmocka_unit_test(test_identify_ring_seen_as_dot_refused),
         cmocka_unit_test(test_identify_distorted_grid_issue3),
+        cmocka_unit_test(test_identify_fisheye_grid_issue3),
         cmocka_unit_test(test_identify_workspace_reused),
         cmocka_unit_test(test_identify_large_scenes),
         cmocka_unit_test(test_identify_random_cumcm2008),

@@ -78,14 +78,20 @@ static const rset_t sets[] = {
     {"validationboof_circle_detection_labeled/regular_distant", NULL, "grid:4x3:60:20",
      LAB_ELLIPSES, NULL, 5, 5, -1},
     /* A circular fisheye (about 180 degrees in 320x360): all 5 show the whole grid (checked by
-     * eye; all 12 circles are fitted as blobs in each), none is identified. Without a lens model
-     * the lattice is grown by predicting each cell from its neighbours (affine / homography), and
-     * the fisheye's compression towards the rim breaks those predictions on this small grid
-     * (image00's outer column: size 0.68-0.80 of the predicted, tolerance 0.18; anisotropy
-     * 1.4-1.6, tolerance 1.3). A user must give the lens (--camera), and rigcal's models
-     * (pinhole, brown5, rational8) cannot describe this lens: it needs a fisheye model. */
+     * eye; all 12 circles are fitted as blobs in each). The first lattice pass, predicting each
+     * cell from its neighbours (affine / homography), fails on all 5: the fisheye's compression
+     * towards the rim breaks those predictions on this small grid (image00's outer column: size
+     * 0.68-0.80 of the predicted, tolerance 0.18; anisotropy 1.4-1.6, tolerance 1.3). The
+     * relaxed pass for one-kind targets (loose shapes, half-spacing position tolerance, then
+     * one homography and one radial term fitted to all 12 ellipse centres) finds image00, 01
+     * and 03, by convention. Missed: image02 (the relaxed lattice stops at 11 of 12) and image04
+     * (12 of 12 grown, but one rim circle is 2.24 px off the radial model, tolerance 2.08 px:
+     * the model is fitted algebraically in undistorted coordinates, not in pixels). Measured
+     * against the labels moved by (-0.5, -0.5) px: RMS 0.212 px, max 0.382 px over 36 points.
+     * To calibrate, a user must still give the lens (--camera), and rigcal's models (pinhole,
+     * brown5, rational8) cannot describe this lens: it needs a fisheye model. */
     {"validationboof_circle_detection_labeled/regular_fisheye", NULL, "grid:4x3:60:20",
-     LAB_ELLIPSES, NULL, 5, 0, -1},
+     LAB_ELLIPSES, NULL, 5, 3, -1},
     /* All 7 show the whole grid (checked by eye: 01, 02, 03, 07 close-ups with r ~ 150-350 px
      * circles, 04, 05, 06 distant). Found: image02, 04, 05, 06. Missed, each a lattice one or
      * two circles short that is then position ambiguous: image01 (10 of 12: specular glare on

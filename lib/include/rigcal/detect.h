@@ -57,6 +57,13 @@ typedef struct {
  * plate's own dots, a marker cell off the target or on a circle of another kind rules a placement
  * out, and labels are given only when exactly one placement is left, i.e. when the markers in
  * view fix the position (never by the symmetric convention).
+ * A lens that compresses the view towards its rim (a fisheye) bends the lattice faster than the
+ * local predictions follow. When the pass above finds nothing on a target of one circle kind
+ * (plain dots, no rings, not continued), a relaxed pass grows the lattice again with loose shape
+ * tests (size within a factor of 2, anisotropy up to 2.2) and blobs up to half the spacing from
+ * their prediction, and keeps its labels only when they cover the whole target and one
+ * homography after one radial term (the division model, centre and coefficient fitted: 11
+ * parameters) places every ellipse centre within 0.2 of its radius (at least 1.5 px).
  *
  * Symmetric targets: a target whose circle set, kinds included, is mapped onto itself by a
  * rotation of its lattice (a plain grid: 180 degrees, or 90 for a square one; a plain hexagonal
