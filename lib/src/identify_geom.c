@@ -347,11 +347,13 @@ int ig_radial_homography_residuals(double *res, const double (*src)[2], const do
                 if (ig_solve(a2, b2, 3))
                     break;
                 double pt[3] = {p[0] + b2[0], p[1] + b2[1], p[2] + b2[2]};
-                if (radial_eval(ft, u, pt, src, dc, n) == 0 && sum_sq(ft, 2 * n) < cost) {
-                    double gain = cost - sum_sq(ft, 2 * n);
+                double cost_t = INFINITY;
+                if (radial_eval(ft, u, pt, src, dc, n) == 0 &&
+                    (cost_t = sum_sq(ft, 2 * n)) < cost) {
+                    const double gain = cost - cost_t;
                     memcpy(p, pt, sizeof p);
                     memcpy(f, ft, 2 * n * sizeof *f);
-                    cost -= gain;
+                    cost = cost_t;
                     mu /= 3.0;
                     improved = 1;
                     if (gain < 1e-12 * cost)
