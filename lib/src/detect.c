@@ -1356,6 +1356,17 @@ static void append_reason(char *buf, size_t cap, const char *text)
  * 29 x 6.6 px at 68 deg tilt, blur 1.15: 0.061 px, 0.015 px with the model). */
 #define AREA_THIN_SIGMAS 3.0
 
+/* Blobs that bend so (AREA_THIN_SIGMAS) and are larger, up to this mean radius, get the model
+ * too when no lens distortion is given: at the ends of a long thin ellipse the strips fan out
+ * round a bend of a few px radius, and the edge fit's centre was off by up to 9 times the noise
+ * bound (bench_detect --set "=cumcm2008 close" --worst 6: semi-axes 37 x 8 and 48 x 12 px at
+ * 63-69 deg tilt, 0.031 and 0.028 px). With the model that set's circles of 10-20 px mean radius
+ * went from 0.0100 to 0.0072 px RMS and its max from 0.0311 to 0.0143 px. Through a given lens
+ * the outline of so long a blob is no ellipse in the image (the same set distorted, with the
+ * model: 0.0067 -> 0.0078 px RMS, max 0.0108 -> 0.0158 px), and the edge points are undistorted
+ * instead. */
+#define AREA_THIN_MAX_RADIUS 32.0
+
 /* Blobs of mean radius under AREA_CROWDED_RADIUS px whose outline comes within this many blur
  * sigmas plus AREA_CROWDED_PX of another blob's get the intensity model too, whatever their
  * minor axis: the model leaves out the neighbour's blurred edge (detect_fit_area's mask), which
@@ -1393,15 +1404,16 @@ static int near_outline(const rigcal_detector_t *d, size_t bi, double reach)
  * edge fit stands if that fails. On rendered frames with no noise, the model's fit over the whole
  * pixel neighbourhood removes most of the strips' systematic error on small and narrow blobs
  * (r < 10 px: p99 0.026 -> 0.012 px), whose rays see only a pixel or two of edge each. */
-static rigcal_status_t refine_blob(rigcal_detector_t *d, const rigcal_image_t *im, size_t bi)
+static rigcal_status_t refine_blob(rigcal_detector_t *d, const rigcal_image_t *im, size_t bi,
+                                   int lens)
 {
     rigcal_blob_t *b = &d->blobs[bi];
     const double *lv = d->blob_levels + 2 * bi;
     const double r = sqrt(b->axes[0] * b->axes[1]);
-    const int narrow = b->axes[1] <= fmax(AREA_MAX_MINOR_SIGMAS * lv[1], AREA_MAX_MINOR_PX) ||
-                       b->axes[1] * b->axes[1] < AREA_THIN_SIGMAS * lv[1] * b->axes[0];
+    const int thin = b->axes[1] * b->axes[1] < AREA_THIN_SIGMAS * lv[1] * b->axes[0];
+    const int narrow = b->axes[1] <= fmax(AREA_MAX_MINOR_SIGMAS * lv[1], AREA_MAX_MINOR_PX) || thin;
     if (b->ring || !(lv[1] > 0) ||
-        (!(narrow && r <= AREA_MAX_RADIUS) &&
+        (!(narrow && r <= AREA_MAX_RADIUS) && !(thin && !lens && r <= AREA_THIN_MAX_RADIUS) &&
          !(r < AREA_CROWDED_RADIUS &&
            near_outline(d, bi, AREA_CROWDED_SIGMAS * lv[1] + AREA_CROWDED_PX))))
         return RIGCAL_STATUS_OK;
@@ -1664,10 +1676,13 @@ rigcal_status_t rigcal_detect(rigcal_detect_point_t *points, size_t capacity,
     S->identify_ms = t4 - t3;
 
     /* Identified circles in target order; validate the identifier's indices. */
+    int lens = 0;
+    for (int q = 0; camera && q < 8; q++)
+        lens |= camera->dist[q] != 0;
     for (size_t k = 0; k < n_circles; k++) {
         const int32_t bi = d->blob_of_circle[k];
         if (bi >= 0 && (size_t)bi < d->n_blobs && !(d->blob_fit[bi] & BLOB_FIT_AREA) &&
-            (st = refine_blob(d, image, (size_t)bi)) != RIGCAL_STATUS_OK)
+            (st = refine_blob(d, image, (size_t)bi, lens)) != RIGCAL_STATUS_OK)
             return st;
     }
     size_t m = 0;

@@ -82,6 +82,18 @@ static void ray_at(ray_t *r, const double centre[2], double a, double b, double 
     r->ny = sphi * nx + cphi * ny;
 }
 
+/* The next ray of `it` into r (with its cos t, sin t), unless its slot `v` marks it dropped
+ * (v[0] NaN): false then. */
+static int kept_ray(ray_t *r, double *ct, double *st, ray_iter_t *it, const float *v,
+                    const double centre[2], double a, double b, double cphi, double sphi)
+{
+    ray_iter_next(it, ct, st);
+    if (isnan(v[0]))
+        return 0;
+    ray_at(r, centre, a, b, cphi, sphi, *ct, *st);
+    return 1;
+}
+
 /* Samples the profile along a ray, as "dark inside" (negated for light blobs). False if it
  * leaves the image. */
 static int profile(float *v, int ns, const rigcal_image_t *im, const ray_t *r, double s0,
@@ -202,18 +214,28 @@ static double probit(double p)
             1);
 }
 
-/* The blurred-edge model on the pixels of one ray's strip: the pixels whose centres lie within
- * half a pixel of the ray's line and between offsets lo and hi along it. A straight edge blurred
- * by a Gaussian (the pixel's box adds 1/12 px^2 to its variance, nearly Gaussian too) has grey
- * levels ink + (paper - ink) Phi((d - e) / sigma) at signed distance d: the probit
- * z = Phi^-1(F) of the normalised level F is linear in d, z = k (d - e), k = 1 / sigma. The
- * edge then follows from the pixels themselves, with no interpolation between them (the mid
- * level crossing of bilinearly interpolated samples is off by up to 0.04 px at sigma 0.6,
- * depending on the edge's phase on the pixel grid). Each pixel is weighted by the inverse
- * variance of its z, phi(z)^2 up to the common noise factor (phi(z) ~ 1.596 F (1 - F) (1 +
- * 0.133 z^2) to 1% for |z| <= 2). sums: w, w d, w z, w d^2, w d z, with d relative to s. */
+/* The blurred-edge model on the pixels of one ray's strip: the pixels between offsets lo and hi
+ * along the ray whose centres lie within hw (1 + kappa (d - s)) of the ray's line, a sector of
+ * the outline's circle of curvature kappa there. The strips of neighbouring rays then tile the
+ * annulus round the outline; strips of constant width overlapped inside a bend and left gaps
+ * outside it (bench_detect --no-timing: cumcm2008 0.0075 -> 0.0074 px RMS, its circles under
+ * 10 px 0.0098 -> 0.0096; agrid 11x4 0.0087 -> 0.0086, distorted 0.0080 -> 0.0078).
+ * A straight edge blurred by a Gaussian (the pixel's box adds 1/12 px^2 to its variance, nearly
+ * Gaussian too) has grey levels ink + (paper - ink) Phi((d - e) / sigma) at signed distance d:
+ * the probit z = Phi^-1(F) of the normalised level F is linear in d, z = k (d - e),
+ * k = 1 / sigma. The edge then follows from the pixels themselves, with no interpolation between
+ * them (the mid level crossing of bilinearly interpolated samples is off by up to 0.04 px at
+ * sigma 0.6, depending on the edge's phase on the pixel grid). Each pixel is weighted by the
+ * inverse variance of its z, phi(z)^2 up to the common noise factor, taken at the model's
+ * z = k0 d (`k0`: the blob's first estimate of k, d from the mid level crossing) rather than at
+ * the pixel's own: weights from the pixel's own level follow its noise (a pixel pushed towards
+ * the mid level weighs more, one pushed onto a plateau less), which cost the centres 5% of their
+ * error (bench_detect --no-timing --set =cumcm2008: 0.0080 -> 0.0076 px RMS, 0.0103 -> 0.0098
+ * for its circles under 10 px, 0.0072 -> 0.0068 for those of 10-20 px). sums: w, w d, w z,
+ * w d^2, w d z, with d relative to s. */
 static void strip_sums(double sums[5], const rigcal_image_t *im, const ray_t *r, double s,
-                       double lo, double hi, double hw, double sign, double ink, double paper)
+                       double lo, double hi, double hw, double kappa, double sign, double ink,
+                       double paper, double k0)
 {
     /* Walk the strip along its dominant axis u: in each pixel column (or row) only the one or two
      * pixels within hw of the ray's line (v) are visited. dn = du nu + dv nv along the ray,
@@ -223,10 +245,12 @@ static void strip_sums(double sums[5], const rigcal_image_t *im, const ray_t *r,
     const double nu = xmajor ? r->nx : r->ny, nv = xmajor ? r->ny : r->nx;
     const int32_t umax = xmajor ? im->width - 1 : im->height - 1;
     const int32_t vmax = xmajor ? im->height - 1 : im->width - 1;
-    const double ua = pu + fmin(lo * nu, hi * nu) - hw * fabs(nv);
-    const double ub = pu + fmax(lo * nu, hi * nu) + hw * fabs(nv);
+    const double hw_max = hw * fmax(1 + kappa * (hi - s), 1);
+    const double ua = pu + fmin(lo * nu, hi * nu) - hw_max * fabs(nv);
+    const double ub = pu + fmax(lo * nu, hi * nu) + hw_max * fabs(nv);
     const int32_t u0 = (int32_t)fmax(ceil(ua), 0), u1 = (int32_t)fmin(floor(ub), umax);
-    const double inv_c = 1 / (paper - ink), inv_nu = 1 / nu, span = fabs(hw * inv_nu);
+    const double inv_c = 1 / (paper - ink), inv_nu = 1 / nu, span = fabs(hw_max * inv_nu);
+    const double k02 = k0 * k0;
     double sw = 0, swd = 0, swz = 0, swdd = 0, swdz = 0;
     for (int32_t u = u0; u <= u1; u++) {
         const double du = u - pu, vc = pv + du * nv * inv_nu;
@@ -234,7 +258,7 @@ static void strip_sums(double sums[5], const rigcal_image_t *im, const ray_t *r,
                       v1 = (int32_t)fmin(floor(vc + span), vmax);
         for (int32_t v = v0; v <= v1; v++) {
             const double dn = du * nu + (v - pv) * nv;
-            if (dn < lo || dn > hi)
+            if (dn < lo || dn > hi || fabs((v - pv) * nu - du * nv) > hw * (1 + kappa * (dn - s)))
                 continue;
             const int32_t x = xmajor ? u : v, y = xmajor ? v : u;
             const uint8_t *row = rigcal_image_row(im, y);
@@ -244,9 +268,8 @@ static void strip_sums(double sums[5], const rigcal_image_t *im, const ray_t *r,
             const double f = (sign * g - ink) * inv_c;
             if (!(f >= 0.025 && f <= 0.975))
                 continue; /* on the plateaus: no position information, z undefined */
-            const double z = probit(f);
-            const double ph = f * (1 - f) * (1 + 0.133 * z * z);
-            const double w = ph * ph, d = dn - s;
+            const double z = probit(f), d = dn - s;
+            const double w = exp(-k02 * d * d); /* phi(k0 d)^2, up to a constant */
             sw += w;
             swd += w * d;
             swz += w * z;
@@ -386,20 +409,20 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
     if (!(mean_contrast > 0))
         return RIGCAL_STATUS_NOTFOUND;
 
-    /* Pass 2: the crossing of the mid level nearest the paper side, linearly interpolated, then
-     * (with `refine`) the pixels of the ray's strip fitted by the blurred-edge model. The ray's
-     * workspace slot is reused for the strip's sums. */
+    /* Pass 2: the crossing of the mid level nearest the paper side, linearly interpolated, and
+     * the profile's slope there, pooled into the first estimate of the edge's steepness k0 (the
+     * strips' weights). The ray's workspace slot keeps, past its samples: the crossing (v[0]),
+     * its strip's bounds and levels (v[7] .. v[10]). */
     const double strip = refine ? 3.0 : 0.0;
-    double k_num = 0, k_den = 0;
+    double slope_sum = 0;
+    size_t n_slopes = 0;
     ray_iter_start(&it, n_rays);
     for (size_t i = 0; i < n_rays; i++) {
         float *v = ws + i * EDGE_MAX_SAMPLES;
         double cti, sti;
-        ray_iter_next(&it, &cti, &sti);
-        if (isnan(v[0]))
-            continue;
         ray_t r;
-        ray_at(&r, centre, a, b, cphi, sphi, cti, sti);
+        if (!kept_ray(&r, &cti, &sti, &it, v, centre, a, b, cphi, sphi))
+            continue;
         /* Illumination multiplies both levels: its variation across the blob is taken from the
          * brighter level's first harmonic, and the darker level follows in proportion (the dark
          * level's own harmonic, from a few dark samples near the centre, is noisy: on a 5 px
@@ -433,23 +456,42 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
         }
         const double t = (mid - v[k - 1]) / (v[k] - v[k - 1]);
         const double s = -w_in + ((k - 1) + t) * EDGE_STEP;
+        slope_sum += (v[k] - v[k - 1]) / (EDGE_STEP * (paper - ink));
+        n_slopes++;
         /* The ink's lowest sample inside the crossing (before v[0] is overwritten). */
         int k_lo = 0;
         for (int j = 1; refine && j < k; j++)
             k_lo = v[j] < v[k_lo] ? j : k_lo;
-        v[0] = (float)s;
-        if (!refine)
-            continue;
-        double sums[5];
         /* Outwards only up to the plate's highest sample: past it the profile is flat or falls
          * towards a neighbouring circle, whose blurred edge would pull this one. Inwards only
          * down to the ink's lowest sample: a circle printed as a dark outline round a lighter
          * fill (OpenCV's test photos) rises again inside it, and those levels are no edge. */
         const double s_hi = -w_in + k_hi * EDGE_STEP, s_lo = -w_in + k_lo * EDGE_STEP;
-        /* Half the arc length to the neighbouring rays: the strips tile the outline. */
-        const double hw = M_PI * sqrt(a * a * sti * sti + b * b * cti * cti) / (double)n_rays;
-        strip_sums(sums, image, &r, s, fmax(s - strip, s_lo), fmin(s + strip, fmin(s_hi, w_end)),
-                   hw, sign, ink, paper);
+        v[0] = (float)s;
+        v[7] = (float)fmax(s - strip, s_lo);
+        v[8] = (float)fmin(s + strip, fmin(s_hi, w_end));
+        v[9] = (float)ink;
+        v[10] = (float)paper;
+    }
+    /* Pass 3 (with `refine`): the pixels of each ray's strip fitted by the blurred-edge model,
+     * weighted at k0: the normalised slope at the crossing is k phi(0), less the bilinear
+     * samples' smoothing (k0 is then low on sharp edges, and the weights a little wide). The
+     * slot's v[1] .. v[5] take the strip's sums. */
+    const double k0 = n_slopes ? slope_sum / (double)n_slopes * 2.5066282746310002 : 0;
+    double k_num = 0, k_den = 0;
+    ray_iter_start(&it, n_rays);
+    for (size_t i = 0; refine && i < n_rays; i++) {
+        float *v = ws + i * EDGE_MAX_SAMPLES;
+        double cti, sti;
+        ray_t r;
+        if (!kept_ray(&r, &cti, &sti, &it, v, centre, a, b, cphi, sphi))
+            continue;
+        /* Half the arc length to the neighbouring rays, and the curvature ab / q^3 there. */
+        const double q_t = sqrt(a * a * sti * sti + b * b * cti * cti);
+        const double hw = M_PI * q_t / (double)n_rays;
+        const double kappa = a * b / (q_t * q_t * q_t);
+        double sums[5];
+        strip_sums(sums, image, &r, v[0], v[7], v[8], hw, kappa, sign, v[9], v[10], k0);
         for (int q = 0; q < 5; q++)
             v[1 + q] = (float)sums[q];
         if (sums[0] > 0) {
@@ -533,11 +575,9 @@ rigcal_status_t detect_edges_impl(double *points_xy, size_t capacity, size_t *co
     for (size_t i = 0; i < n_rays; i++) {
         const float *v = ws + i * EDGE_MAX_SAMPLES;
         double cti, sti;
-        ray_iter_next(&it, &cti, &sti);
-        if (isnan(v[0]))
-            continue;
         ray_t r;
-        ray_at(&r, centre, a, b, cphi, sphi, cti, sti);
+        if (!kept_ray(&r, &cti, &sti, &it, v, centre, a, b, cphi, sphi))
+            continue;
         double s = v[0], w = 1.0;
         if (use_fit && v[1] > 0) {
             const double ds = (v[2] - v[3] / kz) / v[1];
