@@ -916,6 +916,103 @@ static int patch_verify(ipatch_t *P, const ilat_t *L, const ictx_t *x, uint8_t *
     return 0;
 }
 
+/* The relaxed pass's tolerance for blob `bi` against the whole-target lens model: twice
+ * FINAL_TOL of its radius, at least FINAL_TOL_PX (see radial_consistent). */
+static double radial_tol(const ictx_t *x, int32_t bi)
+{
+    return fmax(FINAL_TOL_PX, 2.0 * FINAL_TOL * x->b[bi].s);
+}
+
+/* The relaxed pass, a patch one or a few cells short of the target: the lens model that
+ * radial_consistent checks (one homography and one radial term, 11 parameters), fitted to the
+ * patch's cells, predicts the cells next to it better than any local window can, where a cell
+ * seen from one side only lies in the lens's strongest bend (regular_fisheye/image02: the
+ * corner cell predicted 10 px off and with 2.5 times the anisotropy the window gives it, by the
+ * model 1.9 px off, anisotropy 1.3). Only when the patch's cells give at least twice as many
+ * residuals as the model has parameters (COMPLETE_MIN_CELLS) and the model fits each of them
+ * within radial_tol. A cell is matched as patch_grow matches it, from the model's position and
+ * shape, but within COMPLETE_TOL times radial_tol (for the predicted radius) of the prediction:
+ * its blob had no say in the model, so this is a leave-one-out test, which the final check
+ * over all the cells (where a blob at the rim pulls the fit towards itself) is not: image02's
+ * corner blob moved 7.5 px outwards passes that one, not this one (4.5 px). Measured
+ * leave-one-out errors over the 60 circles of regular_fisheye's 5 views: at most 1.91 times
+ * radial_tol (image03's corner circle 0, 3.11 px at 1.62), 1.33 for all others. The whole
+ * labelling still has to pass radial_consistent. Returns 0, or -1 out of memory. */
+#define COMPLETE_MIN_CELLS 11
+#define COMPLETE_TOL 2.0
+static int patch_complete(ipatch_t *P, const ilat_t *L, const ictx_t *x, uint8_t *claimed)
+{
+    if (P->nl < COMPLETE_MIN_CELLS || P->nl >= x->nc)
+        return 0;
+    const size_t n = P->nl;
+    imark_t mark = ws_mark(x->ws);
+    double(*src)[2] = ws_alloc(x->ws, n * sizeof *src);
+    double(*dst)[2] = ws_alloc(x->ws, n * sizeof *dst);
+    double *w = ws_alloc(x->ws, n * sizeof *w);
+    double *scratch = ws_alloc(x->ws, IG_RADIAL_SCRATCH(n) * sizeof *scratch);
+    int *ci = ws_alloc(x->ws, n * (size_t)L->noff * sizeof *ci);
+    int *cj = ws_alloc(x->ws, n * (size_t)L->noff * sizeof *cj);
+    if (!src || !dst || !w || !scratch || !ci || !cj) {
+        ws_release(x->ws, mark);
+        return -1;
+    }
+    for (size_t k = 0; k < n; k++) {
+        const int32_t bi = pcell(P, L, P->li[k], P->lj[k])->blob;
+        src[k][0] = L->s[0] * P->li[k] + L->s[1] * P->lj[k];
+        src[k][1] = L->s[2] * P->li[k] + L->s[3] * P->lj[k];
+        dst[k][0] = x->b[bi].c[0];
+        dst[k][1] = x->b[bi].c[1];
+        w[k] = 1.0 / radial_tol(x, bi);
+    }
+    ig_radial_t r;
+    int ok =
+        ig_radial_fit(&r, (const double(*)[2])src, (const double(*)[2])dst, w, n, scratch) == 0;
+    for (size_t k = 0; k < n && ok; k++) {
+        double p[2];
+        ok = ig_radial_apply(p, &r, src[k][0], src[k][1]) == 0 &&
+             ig_len(p[0] - dst[k][0], p[1] - dst[k][1]) * w[k] <= 1.0;
+    }
+    /* the unlabelled neighbours of the patch, each once, all predicted by the same model */
+    size_t nq = 0;
+    for (size_t k = 0; k < n && ok; k++)
+        for (int o = 0; o < L->noff; o++) {
+            const int i = P->li[k] + L->off[o][0], j = P->lj[k] + L->off[o][1];
+            const icell_t *c = pcell(P, L, i, j);
+            int seen = !c || c->blob >= 0;
+            for (size_t q = 0; q < nq && !seen; q++)
+                seen = ci[q] == i && cj[q] == j;
+            if (!seen) {
+                ci[nq] = i;
+                cj[nq] = j;
+                nq++;
+            }
+        }
+    for (size_t q = 0; q < nq && ok; q++) {
+        /* position, and the Jacobian d(u,v)/d(i,j) for the shape, from the model */
+        const double hs = 1e-3;
+        double p[2], pi[2], pj[2];
+        const double mi = L->s[0] * ci[q] + L->s[1] * cj[q], mj = L->s[2] * ci[q] + L->s[3] * cj[q];
+        if (ig_radial_apply(p, &r, mi, mj) ||
+            ig_radial_apply(pi, &r, mi + hs * L->s[0], mj + hs * L->s[2]) ||
+            ig_radial_apply(pj, &r, mi + hs * L->s[1], mj + hs * L->s[3]))
+            continue;
+        const double jac[4] = {(pi[0] - p[0]) / hs, (pj[0] - p[0]) / hs, (pi[1] - p[1]) / hs,
+                               (pj[1] - p[1]) / hs};
+        double e[3], sp;
+        lat_shape(e, &sp, jac, L, x->r_reg);
+        if (!(sp > 0.0))
+            continue;
+        const double rp = sqrt(sqrt(fmax(0.0, e[0] * e[2] - e[1] * e[1])));
+        const double tol = fmin(0.5 * sp, COMPLETE_TOL * fmax(FINAL_TOL_PX, 2.0 * FINAL_TOL * rp));
+        int cls = -1;
+        const int32_t bi = match_at(&cls, x, claimed, p, e, P->ink, tol);
+        if (bi >= 0)
+            patch_label(P, L, claimed, ci[q], cj[q], bi, cls);
+    }
+    ws_release(x->ws, mark);
+    return 0;
+}
+
 /* Seeds: a blob with two lattice neighbours along images of s1 and s2 (checked in the metric the
  * blob's own ellipse gives: E^-1/2 rectifies its neighbourhood up to a rotation), in the
  * mirror-free orientation. */
@@ -1168,15 +1265,22 @@ static int labels_consistent(const ictx_t *x, const int32_t *label, const double
  * place every blob as tightly as patch_verify's neighbours do, within twice FINAL_TOL of its
  * radius (at least FINAL_TOL_PX). A lens bends the lattice smoothly about one centre; a blob off
  * its circle's image (clutter taken in, a cell skipped) bends it locally, which 11 parameters
- * over all the circles cannot follow. Returns 1 when consistent, 0 when not, -1 out of memory. */
+ * over all the circles cannot follow. The model is fitted for the image residuals, each over its
+ * tolerance: the quantity tested, as the check is per circle and the tolerances differ (on
+ * regular_fisheye, 1.5-4.2 px). Fitted for its algebraic residuals in undistorted coordinates,
+ * where a fisheye's rim weighs the most, image04's worst circle was 2.24 px off at a 2.08 px
+ * tolerance; for its image residuals unweighted, image03's smallest circle 1.70 px at 1.62;
+ * weighted, the worst of the 5 views is at 0.81 of its tolerance. Returns 1 when consistent, 0
+ * when not, -1 out of memory. */
 static int radial_consistent(const ictx_t *x, const int32_t *label)
 {
     imark_t mark = ws_mark(x->ws);
     double(*src)[2] = ws_alloc(x->ws, x->nc * sizeof *src);
     double(*dst)[2] = ws_alloc(x->ws, x->nc * sizeof *dst);
     double *res = ws_alloc(x->ws, x->nc * sizeof *res);
-    double *scratch = ws_alloc(x->ws, 14 * x->nc * sizeof *scratch);
-    if (!src || !dst || !res || !scratch) {
+    double *w = ws_alloc(x->ws, x->nc * sizeof *w);
+    double *scratch = ws_alloc(x->ws, IG_RADIAL_SCRATCH(x->nc) * sizeof *scratch);
+    if (!src || !dst || !res || !w || !scratch) {
         ws_release(x->ws, mark);
         return -1;
     }
@@ -1188,12 +1292,13 @@ static int radial_consistent(const ictx_t *x, const int32_t *label)
             src[k][1] = x->circles[k].y;
             dst[k][0] = x->b[label[k]].c[0];
             dst[k][1] = x->b[label[k]].c[1];
+            w[k] = 1.0 / radial_tol(x, label[k]);
         }
     }
-    ok = ok && ig_radial_homography_residuals(res, (const double(*)[2])src,
-                                              (const double(*)[2])dst, x->nc, scratch) == 0;
+    ok = ok && ig_radial_homography_residuals(res, (const double(*)[2])src, (const double(*)[2])dst,
+                                              w, x->nc, scratch) == 0;
     for (size_t k = 0; k < x->nc && ok; k++)
-        ok = res[k] <= fmax(FINAL_TOL_PX, 2.0 * FINAL_TOL * x->b[label[k]].s);
+        ok = res[k] <= radial_tol(x, label[k]);
     ws_release(x->ws, mark);
     return ok;
 }
@@ -1328,7 +1433,7 @@ static rigcal_status_t identify_lattice(int32_t *out, rigcal_identify_result_t *
             continue;
         patch_grow(&P, L, x, claimed);
         patch_regrow(&P, L, x, claimed);
-        if (patch_verify(&P, L, x, claimed))
+        if (patch_verify(&P, L, x, claimed) || (x->relaxed && patch_complete(&P, L, x, claimed)))
             goto done;
         size_t minsize = x->nc < MIN_LATTICE_PATCH ? x->nc : MIN_LATTICE_PATCH;
         if (P.nl < minsize) {

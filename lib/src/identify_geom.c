@@ -281,103 +281,291 @@ static double sum_sq(const double *f, size_t m)
     return s;
 }
 
-int ig_radial_homography_residuals(double *res, const double (*src)[2], const double (*dst)[2],
-                                   size_t n, double *scratch)
+/* Centroid `m` and RMS distance `s` from it of n points; nonzero when they coincide. */
+static int normalise_points(double m[2], double *s, const double (*p)[2], size_t n)
 {
-    if (n < 6)
-        return -1;
-    /* normalised image points: centroid at 0, RMS distance 1 */
-    double m[2] = {0.0, 0.0}, s = 0.0;
+    m[0] = m[1] = 0.0;
     for (size_t k = 0; k < n; k++) {
-        m[0] += dst[k][0];
-        m[1] += dst[k][1];
+        m[0] += p[k][0];
+        m[1] += p[k][1];
     }
     m[0] /= (double)n;
     m[1] /= (double)n;
+    double v = 0.0;
     for (size_t k = 0; k < n; k++)
-        s += (dst[k][0] - m[0]) * (dst[k][0] - m[0]) + (dst[k][1] - m[1]) * (dst[k][1] - m[1]);
-    s = sqrt(s / (double)n);
-    if (!(s > 0.0) || !isfinite(s))
+        v += (p[k][0] - m[0]) * (p[k][0] - m[0]) + (p[k][1] - m[1]) * (p[k][1] - m[1]);
+    *s = sqrt(v / (double)n);
+    return !(*s > 0.0) || !isfinite(*s);
+}
+
+/* The division model's inverse: the distorted point `out` that undistorts to u (both normalised
+ * image units), the root continuous with lambda = 0 of lambda r_u r_d^2 - r_d + r_u = 0, written
+ * so that it stays exact as lambda r_u^2 -> 0. Returns -1 where u has no distorted point (a
+ * pincushion model beyond its rim). */
+static int radial_distort(double out[2], const double c[2], double lambda, const double u[2])
+{
+    double dx = u[0] - c[0], dy = u[1] - c[1];
+    double disc = 1.0 - 4.0 * lambda * (dx * dx + dy * dy);
+    if (!(disc >= 0.0))
         return -1;
-    double(*d)[2] = (double(*)[2])scratch;
-    double(*u)[2] = (double(*)[2])(scratch + 2 * n);
-    double *f = scratch + 4 * n, *ft = scratch + 6 * n, *jc = scratch + 8 * n; /* jc: 3 x 2n */
+    double sc = 2.0 / (1.0 + sqrt(disc));
+    out[0] = c[0] + sc * dx;
+    out[1] = c[1] + sc * dy;
+    return 0;
+}
+
+/* The model x = (h0..h7, cx, cy, lambda) applied to the normalised target point s. */
+static int radial_model(double out[2], const double *x, const double s[2])
+{
+    double w = x[6] * s[0] + x[7] * s[1] + 1.0;
+    if (!(fabs(w) > 1e-12))
+        return -1;
+    const double u[2] = {(x[0] * s[0] + x[1] * s[1] + x[2]) / w,
+                         (x[3] * s[0] + x[4] * s[1] + x[5]) / w};
+    return radial_distort(out, x + 8, x[10], u);
+}
+
+/* The weighted image residuals f (2n) of the model x at the normalised points sn -> d. */
+static int radial_pixel_eval(double *f, const double *x, const double (*sn)[2],
+                             const double (*d)[2], const double *w, size_t n)
+{
     for (size_t k = 0; k < n; k++) {
-        d[k][0] = (dst[k][0] - m[0]) / s;
-        d[k][1] = (dst[k][1] - m[1]) / s;
+        double p[2];
+        if (radial_model(p, x, sn[k]))
+            return -1;
+        const double wk = w ? w[k] : 1.0;
+        f[2 * k] = wk * (p[0] - d[k][0]);
+        f[2 * k + 1] = wk * (p[1] - d[k][1]);
     }
+    return 0;
+}
+
+/* A least-squares problem for lm_minimise: `eval` writes the m residuals at x (nonzero where x
+ * is outside the model's domain), `step` the forward-difference step for parameter a at x. */
+typedef struct {
+    int (*eval)(double *f, const double *x, const void *ctx);
+    double (*step)(int a, const double *x);
+    const void *ctx;
+    int np; /* parameters, <= LM_MAX_PARAMS */
+    size_t m;
+} lm_problem_t;
+
+#define LM_MAX_PARAMS 11
+
+/* Levenberg-Marquardt from x, forward-difference Jacobian, at most `iters` iterations; stops at a
+ * relative gain under 1e-12. `f` holds the residuals at x on entry and on return; scratch: m
+ * (np + 1) doubles. Returns the final cost (sum of squares). */
+static double lm_minimise(double *x, double *f, const lm_problem_t *pb, int iters, double *scratch)
+{
+    const int np = pb->np;
+    const size_t m = pb->m;
+    double *ft = scratch, *jc = scratch + m; /* jc: np x m */
+    double cost = sum_sq(f, m), mu = -1.0;
+    for (int it = 0; it < iters; it++) {
+        int ok = 1;
+        for (int a = 0; a < np && ok; a++) {
+            double xa[LM_MAX_PARAMS];
+            memcpy(xa, x, (size_t)np * sizeof *xa);
+            const double step = pb->step(a, x);
+            xa[a] += step;
+            ok = pb->eval(ft, xa, pb->ctx) == 0;
+            for (size_t k = 0; ok && k < m; k++)
+                jc[(size_t)a * m + k] = (ft[k] - f[k]) / step;
+        }
+        if (!ok)
+            break;
+        double ata[LM_MAX_PARAMS * LM_MAX_PARAMS], atb[LM_MAX_PARAMS], tr = 0.0;
+        for (int a = 0; a < np; a++) {
+            for (int b = a; b < np; b++) {
+                double sab = 0.0;
+                for (size_t k = 0; k < m; k++)
+                    sab += jc[(size_t)a * m + k] * jc[(size_t)b * m + k];
+                ata[a * np + b] = ata[b * np + a] = sab;
+            }
+            double sa = 0.0;
+            for (size_t k = 0; k < m; k++)
+                sa -= jc[(size_t)a * m + k] * f[k];
+            atb[a] = sa;
+            tr += ata[a * (np + 1)];
+        }
+        if (mu < 0.0)
+            mu = 1e-3 * tr / np;
+        int improved = 0;
+        for (int tries = 0; tries < 12 && !improved; tries++) {
+            double a2[LM_MAX_PARAMS * LM_MAX_PARAMS], b2[LM_MAX_PARAMS];
+            memcpy(a2, ata, (size_t)(np * np) * sizeof *a2);
+            memcpy(b2, atb, (size_t)np * sizeof *b2);
+            /* floored: a parameter without effect (the centre at lambda = 0) has a zero column */
+            for (int a = 0; a < np; a++)
+                a2[a * (np + 1)] += mu * fmax(ata[a * (np + 1)], fmax(1e-9 * tr / np, 1e-300));
+            if (ig_solve(a2, b2, np))
+                break;
+            double xt[LM_MAX_PARAMS];
+            for (int a = 0; a < np; a++)
+                xt[a] = x[a] + b2[a];
+            double cost_t = INFINITY;
+            if (pb->eval(ft, xt, pb->ctx) == 0 && (cost_t = sum_sq(ft, m)) < cost) {
+                const double gain = cost - cost_t;
+                memcpy(x, xt, (size_t)np * sizeof *x);
+                memcpy(f, ft, m * sizeof *f);
+                cost = cost_t;
+                mu /= 3.0;
+                improved = 1;
+                if (gain < 1e-12 * cost)
+                    it = iters;
+            } else {
+                mu *= 4.0;
+            }
+        }
+        if (!improved)
+            break;
+    }
+    return cost;
+}
+
+/* The seed's problem: (cx, cy, lambda) for radial_eval's residuals. */
+typedef struct {
+    double (*u)[2];
+    const double (*src)[2], (*dst)[2];
+    size_t n;
+} seed_ctx_t;
+
+static int seed_eval(double *f, const double *x, const void *ctx)
+{
+    const seed_ctx_t *c = ctx;
+    return radial_eval(f, c->u, x, c->src, c->dst, c->n);
+}
+
+static double seed_step(int a, const double *x)
+{
+    return 1e-6 * (a < 2 ? 1.0 : fmax(fabs(x[2]), 0.01));
+}
+
+/* The refinement's problem: all 11 parameters for radial_pixel_eval's residuals. */
+typedef struct {
+    const double (*sn)[2], (*d)[2];
+    const double *w;
+    size_t n;
+} pixel_ctx_t;
+
+static int pixel_eval(double *f, const double *x, const void *ctx)
+{
+    const pixel_ctx_t *c = ctx;
+    return radial_pixel_eval(f, x, c->sn, c->d, c->w, c->n);
+}
+
+static double pixel_step(int a, const double *x)
+{
+    return 1e-7 * (1.0 + fabs(x[a]));
+}
+
+int ig_radial_fit(ig_radial_t *out, const double (*src)[2], const double (*dst)[2], const double *w,
+                  size_t n, double *scratch)
+{
+    if (n < 6)
+        return -1;
+    /* normalised target and image points: centroid at 0, RMS distance 1 */
+    if (normalise_points(out->tm, &out->ts, src, n) || normalise_points(out->im, &out->is, dst, n))
+        return -1;
+    double(*sn)[2] = (double(*)[2])scratch;
+    double(*d)[2] = (double(*)[2])(scratch + 2 * n);
+    double(*u)[2] = (double(*)[2])(scratch + 4 * n);
+    double *f = scratch + 6 * n, *lm = scratch + 8 * n; /* lm: up to 24 n */
+    for (size_t k = 0; k < n; k++) {
+        sn[k][0] = (src[k][0] - out->tm[0]) / out->ts;
+        sn[k][1] = (src[k][1] - out->tm[1]) / out->ts;
+        d[k][0] = (dst[k][0] - out->im[0]) / out->is;
+        d[k][1] = (dst[k][1] - out->im[1]) / out->is;
+    }
+    const double(*sc)[2] = (const double(*)[2])sn;
     const double(*dc)[2] = (const double(*)[2])d;
-    /* starts: no distortion, and barrel distortion of two strengths about the points' centroid
-     * (at lambda = 0 the centre has no effect, so Gauss-Newton could not move it from there) */
+    /* The seed: the centre and lambda minimising the homography's algebraic residuals in
+     * undistorted coordinates. Starts: no distortion, and barrel distortion of two strengths
+     * about the points' centroid (at lambda = 0 the centre has no effect, so Gauss-Newton could
+     * not move it from there). */
+    const seed_ctx_t sctx = {u, sc, dc, n};
+    const lm_problem_t seed = {seed_eval, seed_step, &sctx, 3, 2 * n};
     const double starts[3] = {0.0, -0.05, -0.2};
     double best[3] = {0.0, 0.0, 0.0}, best_cost = INFINITY;
     for (int st = 0; st < 3; st++) {
         double p[3] = {0.0, 0.0, starts[st]};
-        if (radial_eval(f, u, p, src, dc, n))
+        if (radial_eval(f, u, p, sc, dc, n))
             continue;
-        double cost = sum_sq(f, 2 * n), mu = -1.0;
-        for (int it = 0; it < 60 && st > 0; it++) {
-            double ata[9] = {0}, atb[3] = {0};
-            int ok = 1;
-            for (int a = 0; a < 3 && ok; a++) {
-                double pa[3] = {p[0], p[1], p[2]};
-                const double step = 1e-6 * (a < 2 ? 1.0 : fmax(fabs(p[2]), 0.01));
-                pa[a] += step;
-                ok = radial_eval(ft, u, pa, src, dc, n) == 0;
-                for (size_t k = 0; ok && k < 2 * n; k++)
-                    jc[(size_t)a * 2 * n + k] = (ft[k] - f[k]) / step;
-            }
-            if (!ok)
-                break;
-            for (int a = 0; a < 3; a++) {
-                for (int b = 0; b < 3; b++)
-                    for (size_t k = 0; k < 2 * n; k++)
-                        ata[a * 3 + b] += jc[(size_t)a * 2 * n + k] * jc[(size_t)b * 2 * n + k];
-                for (size_t k = 0; k < 2 * n; k++)
-                    atb[a] -= jc[(size_t)a * 2 * n + k] * f[k];
-            }
-            if (mu < 0.0)
-                mu = 1e-3 * (ata[0] + ata[4] + ata[8]) / 3.0;
-            int improved = 0;
-            for (int tries = 0; tries < 12 && !improved; tries++) {
-                double a2[9], b2[3] = {atb[0], atb[1], atb[2]};
-                memcpy(a2, ata, sizeof a2);
-                for (int a = 0; a < 3; a++)
-                    a2[a * 4] += mu * fmax(ata[a * 4], 1e-12);
-                if (ig_solve(a2, b2, 3))
-                    break;
-                double pt[3] = {p[0] + b2[0], p[1] + b2[1], p[2] + b2[2]};
-                double cost_t = INFINITY;
-                if (radial_eval(ft, u, pt, src, dc, n) == 0 &&
-                    (cost_t = sum_sq(ft, 2 * n)) < cost) {
-                    const double gain = cost - cost_t;
-                    memcpy(p, pt, sizeof p);
-                    memcpy(f, ft, 2 * n * sizeof *f);
-                    cost = cost_t;
-                    mu /= 3.0;
-                    improved = 1;
-                    if (gain < 1e-12 * cost)
-                        it = 60;
-                } else {
-                    mu *= 4.0;
-                }
-            }
-            if (!improved)
-                break;
-        }
+        const double cost = st > 0 ? lm_minimise(p, f, &seed, 60, lm) : sum_sq(f, 2 * n);
         if (cost < best_cost) {
             best_cost = cost;
             memcpy(best, p, sizeof best);
         }
     }
-    if (!isfinite(best_cost) || radial_eval(f, u, best, src, dc, n))
+    if (!isfinite(best_cost) || radial_eval(f, u, best, sc, dc, n) ||
+        ig_homography_fit(out->h, sc, (const double(*)[2])u, NULL, n))
+        return -1;
+    /* The refinement: all 11 parameters for the image residuals, each weighted as the caller's
+     * check will weigh it. The algebraic seed weighs each point by the division model's local
+     * magnification squared (undistortion stretches a fisheye's rim the most), not as the check
+     * does: image04 of regular_fisheye, worst circle 2.24 px off at a 2.08 px tolerance from the
+     * seed, worst 1.76 px at 2.18 after. Refined too from no distortion (the plain homography):
+     * without a lens the algebraic fit may leave lambda near 0 with the centre far off, where
+     * the image residuals hardly depend on either and Levenberg-Marquardt stalls (soak_identify,
+     * agrid 4x11 beside a second target: 2.3 px off at a 1.5 px tolerance; from the plain
+     * homography 0.05 px). The lower weighted cost is kept. */
+    double seeds[2][11];
+    if (ig_homography_fit(seeds[1], sc, dc, NULL, n))
+        return -1;
+    memcpy(seeds[0], out->h, 8 * sizeof **seeds);
+    seeds[0][8] = best[0];
+    seeds[0][9] = best[1];
+    seeds[0][10] = best[2];
+    seeds[1][8] = seeds[1][9] = seeds[1][10] = 0.0;
+    const pixel_ctx_t pctx = {sc, dc, w, n};
+    const lm_problem_t pixel = {pixel_eval, pixel_step, &pctx, 11, 2 * n};
+    double x[11], xbest[11], cbest = INFINITY;
+    for (int sd = 0; sd < 2; sd++) {
+        memcpy(x, seeds[sd], sizeof x);
+        if (radial_pixel_eval(f, x, sc, dc, w, n))
+            continue;
+        const double cost = lm_minimise(x, f, &pixel, 50, lm);
+        if (cost < cbest) {
+            cbest = cost;
+            memcpy(xbest, x, sizeof x);
+        }
+    }
+    if (!isfinite(cbest))
+        return -1;
+    memcpy(out->h, xbest, 8 * sizeof *xbest);
+    out->h[8] = 1.0;
+    out->c[0] = xbest[8];
+    out->c[1] = xbest[9];
+    out->lambda = xbest[10];
+    return 0;
+}
+
+int ig_radial_apply(double out[2], const ig_radial_t *r, double x, double y)
+{
+    const double s[2] = {(x - r->tm[0]) / r->ts, (y - r->tm[1]) / r->ts};
+    double p[11], d[2];
+    memcpy(p, r->h, 8 * sizeof *p);
+    p[8] = r->c[0];
+    p[9] = r->c[1];
+    p[10] = r->lambda;
+    if (radial_model(d, p, s))
+        return -1;
+    out[0] = r->im[0] + r->is * d[0];
+    out[1] = r->im[1] + r->is * d[1];
+    return 0;
+}
+
+int ig_radial_homography_residuals(double *res, const double (*src)[2], const double (*dst)[2],
+                                   const double *w, size_t n, double *scratch)
+{
+    ig_radial_t r;
+    if (ig_radial_fit(&r, src, dst, w, n, scratch))
         return -1;
     for (size_t k = 0; k < n; k++) {
-        double dx = d[k][0] - best[0], dy = d[k][1] - best[1];
-        double q = best[2] * (dx * dx + dy * dy);
-        /* tangential 1 / (1 + q) and radial (1 - q) / (1 + q)^2 magnification */
-        double mag = sqrt((1.0 - q) / ((1.0 + q) * (1.0 + q) * (1.0 + q)));
-        res[k] = s * ig_len(f[2 * k], f[2 * k + 1]) / mag;
+        double p[2];
+        if (ig_radial_apply(p, &r, src[k][0], src[k][1]))
+            return -1;
+        res[k] = ig_len(p[0] - dst[k][0], p[1] - dst[k][1]);
     }
     return 0;
 }

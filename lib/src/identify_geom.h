@@ -56,14 +56,34 @@ int ig_shape_compare(double *size, double *aniso, const double a[3], const doubl
 void ig_sqrt2(double out[3], const double m[3]);
 void ig_invsqrt2(double out[3], const double m[3]);
 
-/* Fits "a homography, then one radial term" to n >= 6 correspondences: the division model
- * u = c + (d - c) / (1 + lambda |d - c|^2) (Fitzgibbon, "Simultaneous linear estimation of multiple
- * view geometry and lens distortion", CVPR 2001) takes each image point dst[k] to u_k, and a
- * homography takes src[k] to u_k; the centre c and lambda are found by damped Gauss-Newton over
- * the homography's algebraic fit. `res` receives each point's residual, in image pixels to first
- * order (the undistorted residual over the division model's local magnification there).
- * `scratch` holds 14 n doubles. Returns 0, or -1 for degenerate input. */
+/* "A homography, then one radial term": the division model u = c + (d - c) / (1 + lambda |d - c|^2)
+ * (Fitzgibbon, "Simultaneous linear estimation of multiple view geometry and lens distortion",
+ * CVPR 2001) takes each image point d to its undistorted u, and a homography takes the target
+ * to u. 11 parameters; fitted in normalised units (`tm`, `ts` and `im`, `is`: the centroid and
+ * RMS radius of the target and image points fitted). */
+typedef struct {
+    double h[9];   /* normalised target -> normalised undistorted image, h[8] = 1 */
+    double c[2];   /* distortion centre, normalised image */
+    double lambda; /* normalised image units */
+    double tm[2], ts, im[2], is;
+} ig_radial_t;
+
+/* Doubles of scratch that ig_radial_fit and ig_radial_homography_residuals need for n points. */
+#define IG_RADIAL_SCRATCH(n) (32 * (n))
+
+/* Fits the model to n >= 6 correspondences src[k] (target) -> dst[k] (image px): the centre c
+ * and lambda minimising the homography's algebraic residuals in undistorted coordinates (damped
+ * Gauss-Newton) seed a Levenberg-Marquardt refinement of all 11 parameters for the image
+ * residuals, each weighted by w[k] (NULL: all 1). Returns 0, or -1 for degenerate input. */
+int ig_radial_fit(ig_radial_t *out, const double (*src)[2], const double (*dst)[2], const double *w,
+                  size_t n, double *scratch);
+
+/* The image (px) of target point (x, y) under the model. Returns 0, or -1 where it has none. */
+int ig_radial_apply(double out[2], const ig_radial_t *r, double x, double y);
+
+/* ig_radial_fit, then each point's image residual (px) in `res`. Returns 0, or -1 for degenerate
+ * input or a point the fitted model does not map. */
 int ig_radial_homography_residuals(double *res, const double (*src)[2], const double (*dst)[2],
-                                   size_t n, double *scratch);
+                                   const double *w, size_t n, double *scratch);
 
 #endif

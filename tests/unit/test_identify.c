@@ -1232,6 +1232,56 @@ static void test_identify_distorted_grid_issue3(void **state)
     rigcal_target_destroy(t);
 }
 
+/* Blobs from the detector's ellipse fits (centre, semi-axes, angle). */
+static void blobs_from_fits(rigcal_blob_t *b, const double (*fit)[5], size_t n)
+{
+    memset(b, 0, n * sizeof *b);
+    for (size_t k = 0; k < n; k++) {
+        b[k].ellipse[0] = fit[k][0];
+        b[k].ellipse[1] = fit[k][1];
+        b[k].axes[0] = fit[k][2];
+        b[k].axes[1] = fit[k][3];
+        b[k].angle = fit[k][4];
+    }
+}
+
+/* The 4x3 grid of regular_fisheye's views, its 12 blobs listed in circle order: found whole, by
+ * convention, each circle by its own blob in one of the grid's 2 turns. */
+static void assert_fisheye_found(const rigcal_blob_t *b, size_t nb, const rigcal_target_t *t)
+{
+    int32_t lab[12];
+    rigcal_identify_result_t res;
+    assert_int_equal(rigcal_identify(lab, 12, &res, b, nb, t, NULL), RIGCAL_STATUS_OK);
+    assert_true(res.complete);
+    assert_true(res.orientation_by_convention);
+    int same = 1, turned = 1;
+    for (int32_t k = 0; k < 12; k++) {
+        same = same && lab[k] == k;
+        turned = turned && lab[k] == 11 - k;
+    }
+    assert_true(same || turned);
+}
+
+static void assert_fisheye_refused(const rigcal_blob_t *b, size_t nb, const rigcal_target_t *t)
+{
+    int32_t lab[12];
+    rigcal_identify_result_t res;
+    assert_int_equal(rigcal_identify(lab, 12, &res, b, nb, t, NULL), RIGCAL_STATUS_NOTFOUND);
+    for (size_t k = 0; k < 12; k++)
+        assert_int_equal(lab[k], -1);
+}
+
+static rigcal_target_t *fisheye_target(void)
+{
+    rigcal_target_t *t = NULL;
+    assert_int_equal(rigcal_target_create_grid(&t, RIGCAL_TARGET_GRID, 4, 3, 60, 20),
+                     RIGCAL_STATUS_OK);
+    size_t n;
+    rigcal_target_circles(t, &n);
+    assert_int_equal(n, 12);
+    return t;
+}
+
 /* Issue 3: the 4x3 grid of regular_fisheye/image00.jpg (a circular fisheye, 320x360), as the
  * detector fits its blobs (ellipse centre, semi-axes, angle), listed in circle order. The outer
  * column is compressed to 0.68-0.80 of the size its neighbours predict, so the first lattice
@@ -1241,44 +1291,83 @@ static void test_identify_distorted_grid_issue3(void **state)
 static void test_identify_fisheye_grid_issue3(void **state)
 {
     (void)state;
-    rigcal_target_t *t = NULL;
-    assert_int_equal(rigcal_target_create_grid(&t, RIGCAL_TARGET_GRID, 4, 3, 60, 20),
-                     RIGCAL_STATUS_OK);
-    size_t n;
-    rigcal_target_circles(t, &n);
-    assert_int_equal(n, 12);
+    rigcal_target_t *t = fisheye_target();
     static const double fit[12][5] = {
-        {228.03, 122.45, 10.86, 6.76, 1.060},  {231.90, 155.14, 11.33, 7.64, 1.514},
-        {230.23, 188.67, 10.89, 6.93, -1.135}, {199.15, 118.85, 12.47, 9.70, 0.679},
-        {202.60, 155.83, 13.20, 11.60, 1.424}, {201.58, 193.58, 12.35, 9.92, -0.830},
+        {228.03, 122.45, 10.86, 6.76, 1.060},   {231.90, 155.14, 11.33, 7.64, 1.514},
+        {230.23, 188.67, 10.89, 6.93, -1.135},  {199.15, 118.85, 12.47, 9.70, 0.679},
+        {202.60, 155.83, 13.20, 11.60, 1.424},  {201.58, 193.58, 12.35, 9.92, -0.830},
         {161.92, 118.49, 12.84, 11.19, -0.002}, {163.38, 156.81, 14.19, 13.68, -0.115},
         {164.51, 196.02, 13.29, 11.03, -0.037}, {125.07, 122.03, 12.05, 9.62, -0.820},
         {124.62, 158.42, 13.03, 11.15, -1.548}, {127.37, 195.12, 12.17, 9.77, 0.706},
     };
     rigcal_blob_t b[12];
-    memset(b, 0, sizeof b);
-    for (size_t k = 0; k < 12; k++) {
-        b[k].ellipse[0] = fit[k][0];
-        b[k].ellipse[1] = fit[k][1];
-        b[k].axes[0] = fit[k][2];
-        b[k].axes[1] = fit[k][3];
-        b[k].angle = fit[k][4];
-    }
-    int32_t lab[12];
-    rigcal_identify_result_t res;
-    assert_int_equal(rigcal_identify(lab, 12, &res, b, 12, t, NULL), RIGCAL_STATUS_OK);
-    assert_true(res.complete);
-    assert_true(res.orientation_by_convention);
-    int same = 1, turned = 1;
-    for (int32_t k = 0; k < 12; k++) {
-        same = same && lab[k] == k;
-        turned = turned && lab[k] == 11 - k;
-    }
-    assert_true(same || turned);
+    blobs_from_fits(b, fit, 12);
+    assert_fisheye_found(b, 12, t);
     b[4].ellipse[0] += 7.5;
-    assert_int_equal(rigcal_identify(lab, 12, &res, b, 12, t, NULL), RIGCAL_STATUS_NOTFOUND);
-    for (size_t k = 0; k < 12; k++)
-        assert_int_equal(lab[k], -1);
+    assert_fisheye_refused(b, 12, t);
+    rigcal_target_destroy(t);
+}
+
+/* Issue 3, regular_fisheye/image04.jpg: the grid at the fisheye's rim (spacing 24-41 px), the
+ * blobs the detector hands the identifier, in circle order. The relaxed lattice takes all 12;
+ * the division model fitted for its algebraic residuals in undistorted coordinates left one
+ * circle 2.24 px off at a 2.08 px tolerance, refined for the weighted image residuals the worst
+ * is at 0.81 of its tolerance (1.76 px at 2.18). Moving an interior blob by 7.5 px still fits no
+ * lens, nor does moving a rim one by 5 px. */
+static void test_identify_fisheye_rim_issue3(void **state)
+{
+    (void)state;
+    rigcal_target_t *t = fisheye_target();
+    static const double fit[12][5] = {
+        {153.04, 30.79, 9.67, 6.15, 0.269},     {159.43, 53.37, 9.45, 7.84, 0.471},
+        {164.94, 79.08, 8.61, 7.70, -1.543},    {119.89, 34.50, 12.51, 6.93, -0.149},
+        {128.11, 58.99, 12.08, 9.56, -0.079},   {137.99, 87.38, 10.83, 9.68, -0.655},
+        {82.61, 48.78, 13.87, 6.96, -0.578},    {92.83, 73.92, 13.53, 10.31, -0.646},
+        {107.11, 102.49, 11.87, 10.43, -0.750}, {50.35, 73.46, 13.22, 6.28, -0.924},
+        {61.50, 97.54, 12.66, 9.35, -1.125},    {79.06, 123.02, 10.85, 9.98, -1.098},
+    };
+    rigcal_blob_t b[12];
+    blobs_from_fits(b, fit, 12);
+    assert_fisheye_found(b, 12, t);
+    b[4].ellipse[0] += 7.5;
+    assert_fisheye_refused(b, 12, t);
+    blobs_from_fits(b, fit, 12);
+    b[9].ellipse[1] += 5.0;
+    assert_fisheye_refused(b, 12, t);
+    rigcal_target_destroy(t);
+}
+
+/* Issue 3, regular_fisheye/image02.jpg: 13 blobs, the 12 of the grid in circle order and a
+ * small clutter blob. The relaxed lattice stops at 11: the corner cell 11, predicted from its
+ * neighbours on one side, is 10 px off and its blob 2.5 times as anisotropic as the window
+ * predicts (limit 2.2). The lens model fitted to the 11 finds it (1.9 px off), and all 12 fit
+ * it. Without the corner blob: 11 of 12, not found (the relaxed pass keeps whole targets only).
+ * The corner blob moved by 7.5 px (a quarter of the spacing there) towards the rim, where the
+ * fit over all 12 would follow it, or away from it: not found either (the completion matches
+ * within twice the final tolerance of the model fitted without it). */
+static void test_identify_fisheye_corner_issue3(void **state)
+{
+    (void)state;
+    rigcal_target_t *t = fisheye_target();
+    static const double fit[13][5] = {
+        {198.23, 97.53, 12.97, 8.08, -0.001},   {236.71, 100.19, 13.20, 7.23, 0.507},
+        {266.79, 107.86, 12.22, 5.02, 0.838},   {198.28, 132.03, 16.71, 14.77, 0.037},
+        {245.56, 136.86, 17.12, 12.28, 0.951},  {278.01, 144.01, 15.14, 6.89, 1.236},
+        {191.99, 184.79, 19.72, 18.69, -1.169}, {244.19, 191.37, 19.83, 14.86, -1.268},
+        {278.33, 192.33, 16.98, 7.58, -1.369},  {178.55, 234.18, 17.16, 13.53, 0.172},
+        {227.32, 241.89, 18.06, 10.90, -0.531}, {263.07, 238.27, 15.91, 5.79, -0.866},
+        {69.20, 68.98, 5.19, 1.88, -1.071},
+    };
+    rigcal_blob_t b[13];
+    blobs_from_fits(b, fit, 13);
+    assert_fisheye_found(b, 13, t);
+    b[11] = b[12];
+    assert_fisheye_refused(b, 12, t);
+    blobs_from_fits(b, fit, 13);
+    b[11].ellipse[0] += 7.5;
+    assert_fisheye_refused(b, 13, t);
+    b[11].ellipse[0] -= 15.0;
+    assert_fisheye_refused(b, 13, t);
     rigcal_target_destroy(t);
 }
 
@@ -1393,6 +1482,8 @@ int main(void)
         cmocka_unit_test(test_identify_ring_seen_as_dot_refused),
         cmocka_unit_test(test_identify_distorted_grid_issue3),
         cmocka_unit_test(test_identify_fisheye_grid_issue3),
+        cmocka_unit_test(test_identify_fisheye_rim_issue3),
+        cmocka_unit_test(test_identify_fisheye_corner_issue3),
         cmocka_unit_test(test_identify_workspace_reused),
         cmocka_unit_test(test_identify_large_scenes),
         cmocka_unit_test(test_identify_random_cumcm2008),

@@ -86,15 +86,17 @@ static const rset_t sets[] = {
      * towards the rim breaks those predictions on this small grid (image00's outer column: size
      * 0.68-0.80 of the predicted, tolerance 0.18; anisotropy 1.4-1.6, tolerance 1.3). The
      * relaxed pass for one-kind targets (loose shapes, half-spacing position tolerance, then
-     * one homography and one radial term fitted to all 12 ellipse centres) finds image00, 01
-     * and 03, by convention. Missed: image02 (the relaxed lattice stops at 11 of 12) and image04
-     * (12 of 12 grown, but one rim circle is 2.24 px off the radial model, tolerance 2.08 px:
-     * the model is fitted algebraically in undistorted coordinates, not in pixels). Measured
-     * against the labels moved by (-0.5, -0.5) px: RMS 0.212 px, max 0.382 px over 36 points.
+     * one homography and one radial term fitted to all 12 ellipse centres for their image
+     * residuals) finds all 5, by convention. image02's lattice stops at 11 of 12 (its corner
+     * cell predicted by its neighbours 10 px off, its blob 2.5 times as anisotropic as
+     * predicted) and is completed from the lens model fitted to the 11 (1.9 px off, tolerance
+     * 4.5 px). image04's worst circle is at 0.81 of its tolerance (1.76 px at 2.18; 2.24 px at
+     * 2.08 when the model was fitted algebraically in undistorted coordinates). Measured
+     * against the labels moved by (-0.5, -0.5) px: RMS 0.218 px, max 0.427 px over 60 points.
      * To calibrate, a user must still give the lens (--camera), and rigcal's models (pinhole,
      * brown5, rational8) cannot describe this lens: it needs a fisheye model. */
     {"validationboof_circle_detection_labeled/regular_fisheye", NULL, "grid:4x3:60:20",
-     LAB_ELLIPSES, NULL, 5, 3, -1},
+     LAB_ELLIPSES, NULL, 5, 5, -1},
     /* All 7 show the whole grid (checked by eye: 01, 02, 03, 07 close-ups with r ~ 150-350 px
      * circles, 04, 05, 06 distant): all 7 found, measured. The former misses, each a lattice one
      * or two circles short and so position ambiguous: image01 (10 of 12) and image07 (11 of 12),

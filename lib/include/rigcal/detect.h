@@ -61,9 +61,13 @@ typedef struct {
  * local predictions follow. When the pass above finds nothing on a target of one circle kind
  * (plain dots, no rings, not continued), a relaxed pass grows the lattice again with loose shape
  * tests (size within a factor of 2, anisotropy up to 2.2) and blobs up to half the spacing from
- * their prediction, and keeps its labels only when they cover the whole target and one
- * homography after one radial term (the division model, centre and coefficient fitted: 11
- * parameters) places every ellipse centre within 0.2 of its radius (at least 1.5 px).
+ * their prediction. A lattice one or a few cells short (at least 11 cells: 22 residuals, twice
+ * the 11 parameters of the lens model below) is completed from that model fitted to its cells:
+ * a cell's blob must lie within 0.4 of its predicted radius (at least 3 px) of the model's
+ * prediction.
+ * The labels are kept only when they cover the whole target and one homography after one radial
+ * term (the division model, centre and coefficient fitted: 11 parameters, refined for the image
+ * residuals) places every ellipse centre within 0.2 of its radius (at least 1.5 px).
  *
  * Symmetric targets: a target whose circle set, kinds included, is mapped onto itself by a
  * rotation of its lattice (a plain grid: 180 degrees, or 90 for a square one; a plain hexagonal
