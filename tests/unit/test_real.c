@@ -92,7 +92,8 @@ static const rset_t sets[] = {
      * predicted) and is completed from the lens model fitted to the 11 (1.9 px off, tolerance
      * 4.5 px). image04's worst circle is at 0.81 of its tolerance (1.76 px at 2.18; 2.24 px at
      * 2.08 when the model was fitted algebraically in undistorted coordinates). Measured
-     * against the labels moved by (-0.5, -0.5) px: RMS 0.218 px, max 0.427 px over 60 points.
+     * against the labels moved by (-0.5, -0.5) px: RMS 0.201 px, max 0.361 px over 60 points
+     * (0.218 and 0.427 px before the edge strips' model weights and sectors).
      * To calibrate, a user must still give the lens (--camera), and rigcal's models (pinhole,
      * brown5, rational8) cannot describe this lens: it needs a fisheye model. */
     {"validationboof_circle_detection_labeled/regular_fisheye", NULL, "grid:4x3:60:20",
