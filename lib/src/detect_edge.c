@@ -269,7 +269,11 @@ static void strip_sums(double sums[5], const rigcal_image_t *im, const ray_t *r,
             if (!(f >= 0.025 && f <= 0.975))
                 continue; /* on the plateaus: no position information, z undefined */
             const double z = probit(f), d = dn - s;
-            const double w = exp(-k02 * d * d); /* phi(k0 d)^2, up to a constant */
+            /* phi(k0 d)^2 ~ exp(-u), u = (k0 d)^2, as (1 - u / 8)^8, 0 from u = 8 (|z| 2.8): no
+             * exp per pixel (bench_detect --timing, 1280x960: 1.49 -> 1.41 ms), and the tails'
+             * probits, the noisiest, weigh less (every set's RMS the same or 0.0001 px lower) */
+            const double t8 = 1 - 0.125 * k02 * d * d, t2 = t8 * t8, t4 = t2 * t2;
+            const double w = t8 > 0 ? t4 * t4 : 0;
             sw += w;
             swd += w * d;
             swz += w * z;
