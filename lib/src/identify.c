@@ -866,6 +866,13 @@ static void patch_regrow(ipatch_t *P, const ilat_t *L, const ictx_t *x, uint8_t 
     patch_grow(P, L, x, claimed);
 }
 
+/* The final position tolerance of a circle of radius r px: twice FINAL_TOL of it, at least
+ * FINAL_TOL_PX. */
+static double final_tol(double r)
+{
+    return fmax(FINAL_TOL_PX, 2.0 * FINAL_TOL * r);
+}
+
 /* Leave-one-out check of every labelled cell against its neighbours' prediction; drops those
  * that fail (all checks see the same labels). Returns 0, or -1 out of memory. */
 static int patch_verify(ipatch_t *P, const ilat_t *L, const ictx_t *x, uint8_t *claimed)
@@ -889,7 +896,7 @@ static int patch_verify(ipatch_t *P, const ilat_t *L, const ictx_t *x, uint8_t *
              * point-set check (twice, for the ellipse-centre bias a local fit leaves), by the
              * homography or, where a lens bends the lattice, by the quadratic */
             double rp = sqrt(sqrt(fmax(0.0, e[0] * e[2] - e[1] * e[1])));
-            double tol = fmin(x->max_err * sp, fmax(FINAL_TOL_PX, 2.0 * FINAL_TOL * rp));
+            double tol = fmin(x->max_err * sp, final_tol(rp));
             double qp[2];
             good = (ig_len(b->c[0] - pred[0], b->c[1] - pred[1]) <= tol ||
                     (lat_predict_quad(qp, P, L, x, P->li[k], P->lj[k]) == 0 &&
@@ -920,7 +927,7 @@ static int patch_verify(ipatch_t *P, const ilat_t *L, const ictx_t *x, uint8_t *
  * FINAL_TOL of its radius, at least FINAL_TOL_PX (see radial_consistent). */
 static double radial_tol(const ictx_t *x, int32_t bi)
 {
-    return fmax(FINAL_TOL_PX, 2.0 * FINAL_TOL * x->b[bi].s);
+    return final_tol(x->b[bi].s);
 }
 
 /* The relaxed pass, a patch one or a few cells short of the target: the lens model that
@@ -1003,7 +1010,7 @@ static int patch_complete(ipatch_t *P, const ilat_t *L, const ictx_t *x, uint8_t
         if (!(sp > 0.0))
             continue;
         const double rp = sqrt(sqrt(fmax(0.0, e[0] * e[2] - e[1] * e[1])));
-        const double tol = fmin(0.5 * sp, COMPLETE_TOL * fmax(FINAL_TOL_PX, 2.0 * FINAL_TOL * rp));
+        const double tol = fmin(0.5 * sp, COMPLETE_TOL * final_tol(rp));
         int cls = -1;
         const int32_t bi = match_at(&cls, x, claimed, p, e, P->ink, tol);
         if (bi >= 0)
